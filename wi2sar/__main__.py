@@ -1,0 +1,5 @@
+import sys
+
+from wi2sar.cli.main import main
+
+sys.exit(main())
