@@ -1,0 +1,81 @@
+"""Channel model: the fit to the artifact's Fig. 10 data, Weissberger's closed form, shadowing statistics."""
+
+import numpy as np
+import pytest
+
+from wi2sar.sim import channel as ch
+from wi2sar.sim.channel_fit import fit_air, fit_ground
+
+
+@pytest.fixture(scope="module")
+def fig10(ae):
+    return ae / "data" / "fig10_ll_effectiveness"
+
+
+def test_ground_fit_residual_and_lens_gain(fig10):
+    g = fit_ground(fig10)
+    assert g.n_points == 35
+    assert g.rms_db < 3.0  # the table's integers scatter about 2.4 dB around one log-distance line
+    assert 8.0 < g.lens_gain_db < 10.5  # the paper: "an RSS gain of about 10 dB"
+    assert 1.5 < g.exponent < 2.2
+    # the point the bare antenna lost (384 m at 1 dBm) is predicted below the -92 dBm floor
+    d, tx, _ = g.lost[0]
+    assert tx - g.pl_1m_db - 10 * g.exponent * np.log10(d) < -92
+
+
+def test_air_fit_reproduces_working_ranges(fig10):
+    g = fit_ground(fig10)
+    a = fit_air(fig10, g.lens_gain_db, 5.0)
+    assert a.rms_log_ratio < 0.05  # four ranges within about 5 %
+    for key, r in a.measured.items():
+        assert abs(a.predicted[key] / r - 1) < 0.06, key
+    assert a.nlos_excess_db > 5  # NLoS costs foliage loss
+
+
+def test_shipped_defaults_are_the_fit(fig10):
+    g = fit_ground(fig10)
+    a = fit_air(fig10, g.lens_gain_db, 5.0)
+    p = ch.DEFAULT_PARAMS
+    assert p.lens_gain_db == pytest.approx(g.lens_gain_db, abs=0.02)
+    assert p.air_exponent == pytest.approx(a.air_exponent, abs=0.01)
+    assert p.air_pl_1m_db == pytest.approx(a.air_pl_1m_db, abs=0.05)
+    lens = ch.working_range_m(15.0, -92.0, lens=True)
+    bare = ch.working_range_m(15.0, -92.0, lens=False)
+    assert lens == pytest.approx(a.measured[("LoS", "with_ll")], rel=0.05)
+    assert bare == pytest.approx(a.measured[("LoS", "without_ll")], rel=0.05)
+
+
+def test_weissberger_closed_form_and_inverse():
+    # Weissberger: 1.33 f^0.284 d^0.588 for 14 <= d <= 400 m (f in GHz); 0.45 f^0.284 d below 14 m
+    assert ch.weissberger_db(5e9, 100.0) == pytest.approx(1.33 * 5**0.284 * 100**0.588)
+    assert ch.weissberger_db(2.4e9, 10.0) == pytest.approx(0.45 * 2.4**0.284 * 10)
+    for d in (3.0, 20.0, 250.0):
+        assert ch.weissberger_depth_m(5e9, ch.weissberger_db(5e9, d)) == pytest.approx(d, rel=1e-9)
+
+
+def test_foliage_depth_geometry():
+    # straight down through an 8 m canopy: 8 m of foliage; at 30 deg depression: 16 m
+    assert ch.foliage_depth_m(np.array([0.0, 0.0, 40.0]), 8.0) == pytest.approx(8.0)
+    rel = np.array([40 / np.tan(np.radians(30)), 0.0, 40.0])
+    assert ch.foliage_depth_m(rel, 8.0) == pytest.approx(16.0)
+
+
+def test_shadowing_field_statistics_and_correlation():
+    rng = np.random.default_rng(0)
+    f = ch.ShadowField(rng, 6.0, 20.0, 500.0)
+    xs = rng.uniform(-400, 400, size=(4000, 2))
+    v = f(xs[:, 0], xs[:, 1])
+    assert 4.5 < np.std(v) < 7.5
+    near = f(xs[:, 0] + 2.0, xs[:, 1])
+    far = f(xs[:, 0] + 200.0, xs[:, 1])
+    assert np.corrcoef(v, near)[0, 1] > 0.8
+    assert abs(np.corrcoef(v, far)[0, 1]) < 0.2
+
+
+def test_rician_mean_power_and_quantization():
+    rng = np.random.default_rng(1)
+    x = ch.rician_db(rng, 6.0, (200_000,))
+    assert np.mean(10 ** (x / 10)) == pytest.approx(1.0, rel=0.02)
+    q = ch.quantize_dbm(np.array([-50.4, -94.9, -96.0]), -95.0, 1.0)
+    assert q.tolist() == [-50, -95, -128]
+    assert ch.decode_prob(-92.0, -92.0) == pytest.approx(0.5)

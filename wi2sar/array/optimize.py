@@ -1,0 +1,358 @@
+"""Layout co-optimisation: antenna look directions (and lens parameters of a model beam) against AoA error.
+
+Objective (minimised with optax Adam, through the differentiable template lookup or the optics model):
+
+    L = P2-mean over the hemisphere of sqrt(trace J^-1)  [deg, :mod:`wi2sar.array.bound`]
+        + ambiguity_weight_deg * mean_u softmax_{v far from u} rho(u, v)   [:mod:`wi2sar.array.ambiguity`]
+        + spacing and keep-out penalties
+
+Constraints (body frame: the lens hangs under the drone, its mount on top, at body up = -z):
+- **Mount keep-out.** Element i sits at the antipode ``p_i = -R d_i`` of its look direction. Its angle from
+  the top pole equals the angle of d_i from straight *down*, i.e. 90 deg - el_i. So "elements away from the
+  mount" reads, on look directions: ``el_i <= 90 - mount_keepout_deg``. (An antenna looking straight down,
+  el = 90 like the paper's zenith antenna, sits on the mount.)
+- **Horizon limit.** ``el_i >= min_el_deg``: no antenna looks upward more than -min_el_deg above the
+  horizon, into the drone and outside the searched hemisphere below the lens (its element would sit low on
+  the lens, near the bottom pole, where nothing blocks it; the limit is about usefulness, not clearance).
+- **Spacing.** Two 1 x 3 cm FPC elements do not overlap in any orientation when their centres are at least
+  the element diagonal apart: great-circle angle >= 2 asin(sqrt(w^2 + l^2) / (2 R)) (+ margin) on the
+  sphere of the lens radius (24.3 deg for the 15 cm lens). The antipodal map preserves angles, so this is
+  the same bound on the look directions.
+Elevation bounds hold by construction (el = lo + (hi - lo) sigmoid(x)); spacing by a quadratic penalty whose
+weight grows until the final layout satisfies it (checked, reported).
+
+NIC/chain assignment: N = 2 x NICs; the two chains of a NIC are paired far apart (greedy), because a
+whole NIC drops out at once in the flight logs (both chains -127), and a lost far-apart pair leaves no
+hole in the coverage.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from wi2sar.array.ambiguity import ambiguity, far_mask
+from wi2sar.array.beam import GainFn, model_gain_fn, template_gain_fn
+from wi2sar.array.bound import aggregate_rad, bound_map, hemisphere_grid, summary_deg
+from wi2sar.array.layout import Layout
+from wi2sar.errors import UserError
+from wi2sar.frames import azel_from_dir, dir_from_azel, rotation_from_euler
+
+UP_BODY = np.array([0.0, 0.0, -1.0])
+
+
+@dataclass(frozen=True)
+class Constraints:
+    """Feasible set of look directions (body frame, degrees)."""
+
+    min_el_deg: float = -15.0
+    mount_keepout_deg: float = 15.0
+    min_spacing_deg: float = 24.3
+
+    @property
+    def el_max_deg(self) -> float:
+        return 90.0 - self.mount_keepout_deg
+
+
+@dataclass(frozen=True)
+class Objective:
+    """Weights and grids of the objective. sigma_db: RSS noise; margin_db: on-axis link margin above the
+    receiver floor (None: every antenna heard); power: power mean of the bound over the hemisphere."""
+
+    sigma_db: float = 2.0
+    margin_db: float | None = 25.0
+    prior_deg: float = 60.0
+    power: float = 2.0
+    ambiguity_weight_deg: float = 10.0
+    exclude_deg: float = 30.0
+    tau: float = 0.02
+    n_dirs: int = 400
+    n_truth_amb: int = 150
+    n_cand_amb: int = 500
+
+
+class ModelBeam(NamedTuple):
+    """A differentiable pattern ``pattern_db(params, theta_rad)`` with params optimised inside bounds."""
+
+    pattern_db: Callable
+    params: dict
+    bounds: dict  # name -> (lo, hi)
+
+
+@dataclass
+class Problem:
+    gain: Callable  # (lens_params, look_dirs, u) -> (..., N), body frame
+    constraints: Constraints
+    objective: Objective
+    model: ModelBeam | None
+    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))  # lens -> body
+
+
+def element_spacing_deg(radius_m: float, width_m: float, length_m: float, margin_m: float = 0.0) -> float:
+    """Minimum great-circle angle (deg) between element centres on a sphere of radius ``radius_m``."""
+    chord = np.hypot(width_m, length_m) + margin_m
+    if chord >= 2 * radius_m:
+        raise UserError(f"[element] width_m/length_m: a {width_m * 100:g} x {length_m * 100:g} cm element does "
+                        f"not fit on a lens of radius {radius_m:g} m")
+    return float(np.degrees(2 * np.arcsin(chord / (2 * radius_m))))
+
+
+def constraints_for(spec, min_el_deg: float = -15.0, mount_keepout_deg: float = 15.0,
+                    spacing_margin_m: float = 0.0) -> Constraints:
+    """Constraints of a :class:`~wi2sar.spec.LensSpec` (radius, element size)."""
+    if not -90.0 <= min_el_deg < 90.0 - mount_keepout_deg:
+        raise UserError(f"min_el_deg {min_el_deg:g} / mount_keepout_deg {mount_keepout_deg:g}: expected "
+                        "-90 <= min_el < 90 - keepout")
+    return Constraints(min_el_deg, mount_keepout_deg,
+                       element_spacing_deg(spec.radius_m, spec.element.width_m, spec.element.length_m,
+                                           spacing_margin_m))
+
+
+def check_layout(look_dirs: np.ndarray, c: Constraints, tol_deg: float = 1e-6) -> dict:
+    """Constraint check of (N, 3) body-frame look directions: worst margins in deg (negative = violated)."""
+    d = np.asarray(look_dirs, float)
+    el = np.degrees(np.arcsin(np.clip(d[:, 2], -1, 1)))
+    cos = np.clip(d @ d.T, -1, 1)
+    np.fill_diagonal(cos, -1.0)
+    min_sep = float(np.degrees(np.arccos(cos.max())))
+    out = {"min_el_deg": float(el.min()), "max_el_deg": float(el.max()), "min_separation_deg": min_sep,
+           "keepout_margin_deg": float(c.el_max_deg - el.max()), "horizon_margin_deg": float(el.min() - c.min_el_deg),
+           "spacing_margin_deg": min_sep - c.min_spacing_deg}
+    out["ok"] = bool(min(out["keepout_margin_deg"], out["horizon_margin_deg"], out["spacing_margin_deg"]) >= -tol_deg)
+    return out
+
+
+def assign_nics(look_dirs: np.ndarray, prefix: str = "NIC") -> tuple[tuple[str, ...], tuple[str, ...], tuple[int, ...]]:
+    """Pair N (even) antennas into NICs, chains far apart (greedy on the largest separation). Returns
+    (tags, nics, chains) in the input order; tags ``<prefix><k>_<chain>``."""
+    n = len(look_dirs)
+    if n % 2:
+        raise UserError(f"--antennas {n}: expected an even number (2 antennas per NIC)")
+    cos = np.asarray(look_dirs) @ np.asarray(look_dirs).T
+    free = list(range(n))
+    nic = [0] * n
+    chain = [0] * n
+    k = 0
+    while free:
+        i = free.pop(0)
+        j = min(free, key=lambda m: cos[i, m])
+        free.remove(j)
+        k += 1
+        nic[i], chain[i], nic[j], chain[j] = k, 1, k, 2
+    nics = tuple(f"{prefix}{nic[i]}" for i in range(n))
+    return tuple(f"{nics[i]}_{chain[i]}" for i in range(n)), nics, tuple(chain)
+
+
+def initial_dirs(n: int, c: Constraints, seed: int = 0) -> np.ndarray:
+    """(n, 3) spread-out feasible start: a Fibonacci lattice over the allowed elevation band, rotated."""
+    z0, z1 = np.sin(np.radians(c.min_el_deg)), np.sin(np.radians(c.el_max_deg))
+    k = np.arange(n) + 0.5
+    z = z0 + (z1 - z0) * k / n
+    phi = k * np.pi * (3.0 - np.sqrt(5.0)) + np.random.default_rng(seed).uniform(0, 2 * np.pi)
+    r = np.sqrt(1 - z * z)
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=-1)
+
+
+# --- parameterisation --------------------------------------------------------------------------------------------
+
+def _logit(p):
+    p = np.clip(p, 1e-4, 1 - 1e-4)
+    return np.log(p / (1 - p))
+
+
+def encode(look_dirs: np.ndarray, c: Constraints, model: ModelBeam | None = None) -> dict:
+    """Unconstrained variables of a body-frame layout (and model params)."""
+    az, el = azel_from_dir(np.asarray(look_dirs, float))
+    lo, hi = np.radians(c.min_el_deg), np.radians(c.el_max_deg)
+    raw = {"az": jnp.asarray(az), "el": jnp.asarray(_logit((np.clip(el, lo, hi) - lo) / (hi - lo)))}
+    if model is not None:
+        raw["lens"] = {k: jnp.asarray(_logit((v - model.bounds[k][0]) / (model.bounds[k][1] - model.bounds[k][0])))
+                       for k, v in model.params.items()}
+    return raw
+
+
+def decode(raw: dict, c: Constraints, model: ModelBeam | None = None):
+    """(look_dirs (N, 3) body frame, lens params dict or None) from the unconstrained variables."""
+    lo, hi = np.radians(c.min_el_deg), np.radians(c.el_max_deg)
+    el = lo + (hi - lo) * jax.nn.sigmoid(raw["el"])
+    d = dir_from_azel(raw["az"], el)
+    lens = None
+    if model is not None:
+        lens = {k: model.bounds[k][0] + (model.bounds[k][1] - model.bounds[k][0]) * jax.nn.sigmoid(v)
+                for k, v in raw["lens"].items()}
+    return d, lens
+
+
+def spacing_penalty(look_dirs, min_spacing_deg: float):
+    """Sum over pairs of (cos angle - cos min)_+^2: zero iff every pair is at least min_spacing apart."""
+    cos = look_dirs @ look_dirs.T
+    n = look_dirs.shape[0]
+    iu = np.triu_indices(n, 1)
+    return jnp.sum(jax.nn.relu(cos[iu] - np.cos(np.radians(min_spacing_deg))) ** 2)
+
+
+# --- problem setup -----------------------------------------------------------------------------------------------
+
+def _rotation(spec) -> np.ndarray:
+    r = np.radians(np.asarray(spec.mount.rotation_deg, float)) if spec is not None else np.zeros(3)
+    return np.asarray(rotation_from_euler(r[0], r[1], r[2]))
+
+
+def body_gain(template: Any, rotation: np.ndarray, model: ModelBeam | None = None) -> Callable:
+    """(lens_params, look_dirs_body, u_body) -> (..., N) dB, for a Template / gain fn / model beam."""
+    rot = jnp.asarray(rotation)
+    if model is not None:
+        g = model_gain_fn(model.pattern_db)
+        return lambda lens, d, u: g(lens, d @ rot, u @ rot)  # row vectors: R^T x = x @ R
+    gfn: GainFn = template if callable(template) else template_gain_fn(template)
+    return lambda lens, d, u: gfn(d @ rot, u @ rot)
+
+
+def make_loss(problem: Problem):
+    """Jittable ``loss(raw, penalty_weight) -> (total, parts dict)``."""
+    o, c = problem.objective, problem.constraints
+    u = jnp.asarray(hemisphere_grid(o.n_dirs))
+    ua = hemisphere_grid(o.n_truth_amb)
+    va = hemisphere_grid(o.n_cand_amb)
+    mask = jnp.asarray(far_mask(ua, va, o.exclude_deg))
+    ua, va = jnp.asarray(ua), jnp.asarray(va)
+    prior = np.radians(o.prior_deg)
+
+    def loss(raw, penalty_weight):
+        d, lens = decode(raw, c, problem.model)
+        gfn = lambda dd, uu: problem.gain(lens, dd, uu)  # noqa: E731
+        b = bound_map(gfn, d, u, o.sigma_db, prior, o.margin_db).bound_rad
+        bound_deg = jnp.degrees(aggregate_rad(b, o.power))
+        amb = jnp.mean(ambiguity(gfn, d, ua, va, mask, o.tau)) if o.ambiguity_weight_deg else jnp.zeros(())
+        pen = spacing_penalty(d, c.min_spacing_deg)
+        total = bound_deg + o.ambiguity_weight_deg * amb + penalty_weight * pen
+        return total, {"bound_deg": bound_deg, "ambiguity": amb, "spacing_penalty": pen}
+
+    return loss
+
+
+def evaluate(problem: Problem, look_dirs_body, lens=None, n_dirs: int = 900) -> dict:
+    """Bound summary (deg), ambiguity (hard max, mean and p90 over truths) and constraint check of a layout."""
+    o = problem.objective
+    d = jnp.asarray(look_dirs_body)
+    gfn = lambda dd, uu: problem.gain(lens, dd, uu)  # noqa: E731
+    u = hemisphere_grid(n_dirs)
+    b = bound_map(gfn, d, jnp.asarray(u), o.sigma_db, np.radians(o.prior_deg), o.margin_db).bound_rad
+    ua, va = hemisphere_grid(300), hemisphere_grid(1500)
+    a = np.asarray(ambiguity(gfn, d, jnp.asarray(ua), jnp.asarray(va), far_mask(ua, va, o.exclude_deg)))
+    return {"bound": summary_deg(b), "objective_bound_deg": float(np.degrees(aggregate_rad(b, o.power))),
+            "ambiguity_mean": float(a.mean()), "ambiguity_p90": float(np.percentile(a, 90)),
+            "constraints": check_layout(np.asarray(d), problem.constraints)}
+
+
+def optimize_dirs(problem: Problem, init_dirs: np.ndarray, steps: int = 300, learning_rate: float = 0.03,
+                  penalty_weight: float = 1e3, progress: bool = True, desc: str = "layout"):
+    """Run Adam from ``init_dirs`` (N, 3) body frame. Returns (look_dirs (N, 3) np, lens params, history)."""
+    from tqdm.auto import tqdm
+
+    c = problem.constraints
+    raw = encode(init_dirs, c, problem.model)
+    opt = optax.adam(learning_rate)
+    state = opt.init(raw)
+    loss = make_loss(problem)
+
+    @jax.jit
+    def step(raw, state, w):
+        (val, parts), grads = jax.value_and_grad(loss, has_aux=True)(raw, w)
+        updates, state = opt.update(grads, state, raw)
+        return optax.apply_updates(raw, updates), state, val, parts
+
+    history = []
+    w = penalty_weight
+    bar = tqdm(total=steps, desc=desc, disable=not progress, leave=False)
+    k = 0
+    while True:
+        for _ in range(steps - k):
+            raw, state, val, parts = step(raw, state, w)
+            history.append(float(val))
+            k += 1
+            bar.update(1)
+            if k % 10 == 0:
+                bar.set_postfix(bound=f"{float(parts['bound_deg']):.2f}", amb=f"{float(parts['ambiguity']):.3f}")
+        d, _ = decode(raw, c, problem.model)
+        if check_layout(np.asarray(d), c, tol_deg=0.0)["ok"] or w > 1e9:
+            break
+        w *= 10.0  # spacing still violated: stiffen the penalty and polish
+        steps += max(50, steps // 5)
+        bar.total = steps
+    bar.close()
+    d, lens = decode(raw, c, problem.model)
+    lens = None if lens is None else {k: float(v) for k, v in lens.items()}
+    return np.asarray(d), lens, history
+
+
+def _load_template(template):
+    if isinstance(template, str) or hasattr(template, "__fspath__"):
+        from wi2sar.template.format import load_template
+
+        return load_template(template)
+    return template
+
+
+def optimize_layout(spec, template, n_antennas: int, *, steps: int = 300, learning_rate: float = 0.03,
+                    seed: int = 0, constraints: Constraints | None = None, objective: Objective | None = None,
+                    model: ModelBeam | None = None, init: Layout | None = None, progress: bool = True,
+                    name: str | None = None) -> tuple[Layout, dict]:
+    """Co-optimise an ``n_antennas`` layout for lens ``spec`` (a :class:`~wi2sar.spec.LensSpec`).
+
+    template: a Template, a template path, or a gain function ``(look_dirs, u) -> (..., N)`` (lens frame);
+    ignored when ``model`` is given (then its params are optimised jointly and reported).
+    init: start from this layout (same N) instead of a spread-out lattice.
+    Returns (Layout in the lens frame with NIC/chain assignment, report dict with before/after figures).
+    """
+    if n_antennas < 3 or n_antennas % 2:
+        raise UserError(f"--antennas {n_antennas}: expected an even number >= 4 (2 antennas per NIC)")
+    c = constraints or constraints_for(spec)
+    o = objective or Objective()
+    rot = _rotation(spec)
+    problem = Problem(body_gain(_load_template(template), rot, model), c, o, model, rot)
+    if init is not None:
+        if init.n != n_antennas:
+            raise UserError(f"init layout {init.name!r} has {init.n} antennas, expected {n_antennas}")
+        d0 = np.asarray(init.look_dirs()) @ rot.T  # lens -> body
+    else:
+        d0 = initial_dirs(n_antennas, c, seed)
+    lens0 = None if model is None else dict(model.params)
+    before = evaluate(problem, d0, lens0)
+    d, lens, history = optimize_dirs(problem, d0, steps, learning_rate, progress=progress)
+    after = evaluate(problem, d, lens)
+    d_lens = d @ rot  # body -> lens
+    az, el = azel_from_dir(d_lens)
+    tags, nics, chains = assign_nics(d_lens)
+    layout = Layout(tags, np.round(np.degrees(az), 4) % 360.0, np.round(np.degrees(el), 4), nics, chains,
+                    name or f"{spec.name if spec is not None else 'lens'}-opt{n_antennas}")
+    after["constraints"] = check_layout(np.asarray(layout.look_dirs()) @ rot.T, c)
+    report = {"n_antennas": n_antennas, "steps": len(history), "seed": seed, "constraints": asdict(c),
+              "objective": asdict(o), "before": before, "after": after, "loss_first": history[0],
+              "loss_last": history[-1], "lens_params_init": lens0, "lens_params": lens,
+              "history": history[:: max(1, len(history) // 100)]}
+    return layout, report
+
+
+def layout_dirs_body(layout: Layout, spec=None) -> np.ndarray:
+    """(N, 3) body-frame look directions of a lens-frame layout."""
+    return np.asarray(layout.look_dirs()) @ _rotation(spec).T
+
+
+def problem_for(spec, template, constraints: Constraints | None = None, objective: Objective | None = None,
+                model: ModelBeam | None = None) -> Problem:
+    """The :class:`Problem` that :func:`optimize_layout` builds, for evaluating other layouts the same way."""
+    rot = _rotation(spec)
+    return Problem(body_gain(_load_template(template), rot, model), constraints or constraints_for(spec),
+                   objective or Objective(), model, rot)
+
+
+__all__ = ["Constraints", "Objective", "ModelBeam", "Problem", "optimize_layout", "evaluate", "check_layout",
+           "constraints_for", "element_spacing_deg", "assign_nics", "problem_for", "layout_dirs_body",
+           "dir_from_azel"]

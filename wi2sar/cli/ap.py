@@ -1,0 +1,113 @@
+"""``wi2sar ap``: hostapd configs mimicking the victim's network (one AP per NIC), supervise them, check radios."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("ap", help="AP mimicry: hostapd configs, supervisor, radio check", description=__doc__)
+    acts = p.add_subparsers(dest="ap_cmd", metavar="ACTION", required=True)
+    c = acts.add_parser("config", help="write one hostapd config per NIC (0600) and the monitor-interface script")
+    c.add_argument("--ssid", required=True)
+    c.add_argument("--passphrase-file", required=True)
+    c.add_argument("--interfaces", required=True, help="comma-separated AP interfaces, e.g. wlan0,wlan1")
+    c.add_argument("--channel", type=int, required=True)
+    c.add_argument("--out", required=True, help="output directory (created 0700)")
+    c.add_argument("--sae", action="store_true", help="WPA2-PSK/WPA3-SAE transition mode")
+    c.add_argument("--country", help="ISO country code for the regulatory domain")
+    c.add_argument("--bssid", action="append", default=[], metavar="IF=MAC", help="override an AP's BSSID")
+    c.add_argument("--json", action="store_true")
+    c.set_defaults(func=_config)
+    r = acts.add_parser("run", help="start, watch and restart hostapd for every config in a directory")
+    r.add_argument("dir", help="directory written by `wi2sar ap config`")
+    r.add_argument("--dry-run", action="store_true", help="print the plan, start nothing")
+    r.add_argument("--duration-s", type=float, default=None)
+    r.add_argument("--hostapd", default="/usr/sbin/hostapd")
+    r.set_defaults(func=_run)
+    k = acts.add_parser("check", help="which NICs cannot be an AP on the channel (iw list / iw reg get)")
+    k.add_argument("--channel", type=int, required=True)
+    k.add_argument("--iw-list", help="saved `iw list` output (default: run iw)")
+    k.add_argument("--iw-reg", help="saved `iw reg get` output")
+    k.add_argument("--json", action="store_true")
+    k.set_defaults(func=_check)
+
+
+def _config(args) -> int:
+    from wi2sar.errors import UserError
+    from wi2sar.runtime.hostapd import ApSpec, check_config, write_configs
+    from wi2sar.runtime.secrets import read_passphrase
+
+    secret = read_passphrase(args.passphrase_file)
+    ifaces = [i.strip() for i in args.interfaces.split(",") if i.strip()]
+    bssids = {}
+    for b in args.bssid:
+        i, sep, mac = b.partition("=")
+        if not sep or len(mac) != 17:
+            raise UserError(f"--bssid: expected IF=aa:bb:cc:dd:ee:ff, got {b!r}")
+        bssids[i] = mac.lower()
+    spec = ApSpec(args.ssid.encode(), args.channel, sae=args.sae, country=args.country)
+    paths = write_configs(spec, ifaces, secret, args.out, bssids)
+    checks = {}
+    if Path("/usr/sbin/hostapd").exists():
+        for p in paths:
+            if p.suffix == ".conf":
+                res = check_config(p)
+                checks[p.name] = res.errors
+                if res.errors:
+                    raise UserError(f"{p}: hostapd rejects the generated config: {res.errors[0]}")
+    out = {"configs": [str(p) for p in paths if p.suffix == ".conf"], "script": str(paths[-1]),
+           "hostapd_checked": bool(checks)}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for p in paths:
+            print(p)
+    return 0
+
+
+def _run(args) -> int:
+    from wi2sar.errors import UserError
+    from wi2sar.runtime.hostapd import Supervisor
+
+    d = Path(args.dir)
+    confs = sorted(d.glob("hostapd-*.conf"))
+    if not confs:
+        raise UserError(f"{d}: no hostapd-*.conf (write them with `wi2sar ap config`)")
+    script = d / "monitor-interfaces.sh"
+    sup = Supervisor(confs, script if script.exists() else None, hostapd=args.hostapd, dry_run=args.dry_run)
+    if args.dry_run:
+        for line in sup.plan():
+            print(line)
+        return 0
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr)
+    t_end = None if args.duration_s is None else time.monotonic() + args.duration_s
+    with sup:
+        while t_end is None or time.monotonic() < t_end:
+            sup.poll()
+            if not sup.procs:
+                raise UserError("every hostapd gave up (see the log above)")
+            time.sleep(1.0)
+    return 0
+
+
+def _check(args) -> int:
+    from wi2sar.runtime.radiocheck import ap_problems, parse_iw_list, parse_iw_reg, run_iw
+
+    text = Path(args.iw_list).read_text() if args.iw_list else run_iw("list")
+    reg = Path(args.iw_reg).read_text() if args.iw_reg else (None if args.iw_list else run_iw("reg", "get"))
+    phys = parse_iw_list(text)
+    probs = ap_problems(phys, args.channel)
+    out = {"channel": args.channel, "phys": sorted(phys), "cannot_ap": probs,
+           "regdom": parse_iw_reg(reg) if reg else {}}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for name in sorted(phys):
+            print(f"{name}: {probs.get(name, 'OK')}")
+    return 1 if probs else 0

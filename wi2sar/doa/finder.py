@@ -1,0 +1,72 @@
+"""``DirectionFinder``: the public, file-level face of the estimator (design loop, replay and onboard).
+
+    df = DirectionFinder.from_files("templates/wifi-5g-15cm-measured.npz", "lenses/layouts/paper-2024.json")
+    az_deg, el_deg, quality = df.estimate(rss_dbm)        # rss_dbm (..., N) in the layout's antenna order
+
+az/el are body-frame degrees (docs/conventions.md: az CCW from the nose, el depression); quality is the
+peak correlation (NaN where fewer than 3 antennas were usable). :meth:`estimate_full` returns every field.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from wi2sar.errors import UserError
+
+
+class DirectionFinder:
+    """Template + layout + grid table, with one jitted search behind :meth:`estimate`.
+
+    mount_rotation: (3, 3) lens->body rotation (default identity); floor_dbm: receiver floor, readings
+    at or below it are censored (masked); grid: "fibonacci" (equal-area) or "azel"; spacing_deg: grid
+    step (refinement makes the answer sub-grid); levels: refinement levels; score: grid score function.
+    """
+
+    def __init__(self, template, layout, mount_rotation=None, floor_dbm: float | None = None,
+                 grid: str = "fibonacci", spacing_deg: float = 3.0, levels: int = 4, score=None, dtype=None):
+        import jax.numpy as jnp
+
+        from wi2sar.doa.estimator import build_table, correlation_score
+        from wi2sar.doa.grid import make_grid
+        from wi2sar.template.lookup import template_arrays
+
+        self.template = template
+        self.layout = layout
+        self.floor_dbm = floor_dbm
+        self.levels = int(levels)
+        self.score = score or correlation_score
+        self.table = build_table(template_arrays(template), layout.look_dirs(), make_grid(grid, spacing_deg),
+                                 spacing_deg, mount_rotation, dtype or jnp.float32)
+
+    @classmethod
+    def from_files(cls, template_path: str | Path, layout_path: str | Path, **kwargs) -> DirectionFinder:
+        """Load a template (.npz, wi2sar-template/1) and a layout (ours .json or the authors' .csv/.yaml)."""
+        from wi2sar.array.layout import load_layout
+        from wi2sar.template.format import load_template
+
+        return cls(load_template(template_path), load_layout(layout_path), **kwargs)
+
+    @property
+    def tags(self) -> tuple[str, ...]:
+        return self.layout.tags
+
+    def estimate_full(self, rss_dbm, floor_dbm: float | None = None):
+        """:class:`wi2sar.doa.estimator.Estimate` (jax arrays) for rss_dbm (..., N) dBm."""
+        import jax.numpy as jnp
+
+        from wi2sar.doa.estimator import estimate, valid_mask
+
+        y = jnp.asarray(np.asarray(rss_dbm, dtype=np.float64), self.table.gains.dtype)
+        if y.shape[-1:] != (self.layout.n,):
+            raise UserError(f"rss_dbm: expected last dimension {self.layout.n} (antennas {', '.join(self.tags)}), "
+                            f"got shape {tuple(y.shape)}")
+        floor = self.floor_dbm if floor_dbm is None else floor_dbm
+        return estimate(self.table, y, valid_mask(y, floor), score=self.score, levels=self.levels)
+
+    def estimate(self, rss_dbm, floor_dbm: float | None = None):
+        """(az_deg, el_deg, quality) as numpy arrays of shape (...); quality = peak correlation."""
+        e = self.estimate_full(rss_dbm, floor_dbm)
+        return (np.degrees(np.asarray(e.az_rad, float)), np.degrees(np.asarray(e.el_rad, float)),
+                np.asarray(e.peak, float))

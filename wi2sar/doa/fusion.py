@@ -1,0 +1,126 @@
+"""Causal temporal fusion of snapshots of one target: a grid (histogram) Bayes filter over world directions.
+
+The state is a log-posterior over K fixed world (NED) directions. Each step diffuses it with a von Mises-Fisher
+kernel whose variance grows with the elapsed time and with the vehicle's motion (the direction to a fixed phone
+turns by about speed * dt / range), then adds the new snapshot's log-likelihood, evaluated in the world frame
+with the full vehicle attitude (the caller rotates the world grid into the body frame with the quaternion).
+Only past and present snapshots enter; a time gap (or a new collection/target, handled by the caller) resets.
+
+API in the optax style: ``grid = make_grid(n)``, ``state = init(grid)``,
+``state, est = update(state, loglik, t_s, speed_ms, grid, params)`` with ``est`` the (3,) NED unit vector.
+Hand-written because no library offers a jit-friendly histogram filter on the sphere.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+class FusionGrid(NamedTuple):
+    """dirs: (K, 3) NED unit vectors; cos: (K, K) their pairwise dot products; el_deg: (K,) depressions."""
+
+    dirs: jax.Array
+    cos: jax.Array
+    el_deg: jax.Array
+
+
+class FusionParams(NamedTuple):
+    """Process noise: ``q_rad2_s`` (rad^2/s) random turn rate, ``range_m`` assumed range for the motion term,
+    ``min_var_rad2`` per-step floor; ``beta`` tempers each snapshot's log-likelihood (successive packets share
+    multipath, so they are not independent); ``max_gap_s`` resets the filter."""
+
+    q_rad2_s: float = 0.002
+    range_m: float = 60.0
+    min_var_rad2: float = 0.002
+    beta: float = 0.5
+    max_gap_s: float = 5.0
+
+
+class FusionState(NamedTuple):
+    """logp: (K,) normalized log-posterior; t_s: time of the last update (scalar); n: updates since reset."""
+
+    logp: jax.Array
+    t_s: jax.Array
+    n: jax.Array
+
+
+def make_grid(n: int = 1200, min_el_deg: float = -10.0, dtype=None) -> FusionGrid:
+    """About-uniform world directions with depression >= min_el_deg (Fibonacci lattice), K ~ n."""
+    from wi2sar.doa.likelihood import fibonacci_hemisphere
+
+    d = fibonacci_hemisphere(n, min_el_deg)
+    dt = dtype or jnp.asarray(0.0).dtype
+    d = jnp.asarray(d, dt)
+    return FusionGrid(d, d @ d.T, jnp.degrees(jnp.arcsin(jnp.clip(d[:, 2], -1, 1))))
+
+
+def init(grid: FusionGrid, log_prior=None) -> FusionState:
+    """Fresh state: the prior (K,) log density (default flat), normalized; no update yet."""
+    lp = jnp.zeros(grid.dirs.shape[0], grid.dirs.dtype) if log_prior is None else jnp.asarray(log_prior)
+    lp = lp - jax.scipy.special.logsumexp(lp)
+    return FusionState(lp, jnp.asarray(-jnp.inf, lp.dtype), jnp.asarray(0, jnp.int32))
+
+
+def estimate_loglik(direction, kappa, grid: FusionGrid):
+    """A point estimate as a likelihood: vMF log density (K,) around a (3,) NED unit vector, concentration kappa."""
+    return kappa * (grid.dirs @ direction)
+
+
+def mean_direction(logp, dirs):
+    p = jax.nn.softmax(logp)
+    m = p @ dirs
+    return m / jnp.linalg.norm(m)
+
+
+@jax.jit
+def update(state: FusionState, loglik, t_s, speed_ms, grid: FusionGrid, params: FusionParams,
+           log_prior=None):
+    """One causal step. loglik: (K,) log-likelihood of the new snapshot over ``grid.dirs``; t_s: its time (s);
+    speed_ms: vehicle ground speed. Returns (new state, (3,) posterior-mean NED direction)."""
+    dt = t_s - state.t_s
+    fresh = (state.n == 0) | ~(dt >= 0) | (dt > params.max_gap_s)
+    prior = jnp.zeros_like(state.logp) if log_prior is None else log_prior
+    prior = prior - jax.scipy.special.logsumexp(prior)
+    dt = jnp.where(fresh, 0.0, dt)
+    var = params.min_var_rad2 + params.q_rad2_s * dt + (speed_ms * dt / params.range_m) ** 2
+    kern = jnp.exp((grid.cos - 1.0) / var)
+    kern = kern / jnp.sum(kern, axis=1, keepdims=True)
+    m = jnp.max(state.logp)
+    pred = jnp.log(jnp.maximum(kern.T @ jnp.exp(state.logp - m), 1e-300)) + m
+    pred = jnp.where(fresh, prior, pred)
+    post = pred + params.beta * loglik
+    post = post - jax.scipy.special.logsumexp(post)
+    new = FusionState(post, jnp.asarray(t_s, state.t_s.dtype), jnp.where(fresh, 1, state.n + 1).astype(jnp.int32))
+    return new, mean_direction(post, grid.dirs)
+
+
+def body_dirs(grid: FusionGrid, quat) -> jax.Array:
+    """World grid seen from the body: (..., K, 3) = R^T dirs with R (..., 3, 3) from quat (..., 4) w, x, y, z."""
+    from wi2sar.frames import rotation_from_quaternion
+
+    rot = rotation_from_quaternion(jnp.asarray(quat, grid.dirs.dtype))
+    return jnp.einsum("...ji,kj->...ki", rot, grid.dirs)
+
+
+def run_tracks(logliks: np.ndarray, t_s: np.ndarray, speed_ms: np.ndarray, track: np.ndarray, grid: FusionGrid,
+               params: FusionParams, log_prior=None) -> np.ndarray:
+    """Replay helper: rows in time order, each (K,) log-likelihood with its track id (R,); returns (R, 3).
+
+    Each track keeps its own state; a track id seen for the first time starts fresh (init), so no row ever sees
+    a later row.
+    """
+    states: dict = {}
+    out = np.zeros((len(track), 3))
+    lp = None if log_prior is None else jnp.asarray(log_prior)
+    for r in range(len(track)):
+        s = states.get(track[r])
+        if s is None:
+            s = init(grid)
+        s, est = update(s, logliks[r], t_s[r], speed_ms[r], grid, params, lp)
+        states[track[r]] = s
+        out[r] = np.asarray(est)
+    return out

@@ -1,0 +1,166 @@
+"""Replay real flights: estimate every logged packet, convert to the world frame, score against GPS truth.
+
+Modes: ``single`` (likelihood variant, one packet at a time), ``fused`` (the same likelihoods through the causal
+world-frame filter of :mod:`wi2sar.doa.fusion`), ``authors`` (the estimator engineer's authors-compatible mode,
+per packet, without their five-sample smoothing), ``correlation`` (the estimator engineer's DirectionFinder).
+Noise models are fitted on held-out collections (``noise="cv"``): the log's collections are split in two
+halves, stratified by layout, and each half is estimated with the model fitted on the other half.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax.numpy as jnp
+import numpy as np
+
+from wi2sar.doa import fusion, likelihood, metrics
+from wi2sar.doa.flightlog import FlightLog, segments
+from wi2sar.doa.noise import NoiseModel, fit_noise
+from wi2sar.errors import UserError
+from wi2sar.frames import azel_from_dir, bearing_from_world_dir, rotation_from_quaternion
+
+MODES = ("single", "fused", "authors", "correlation")
+DEFAULT_PARAMS = fusion.FusionParams()
+
+
+@dataclass(frozen=True)
+class ReplayResult:
+    """Per-row estimates (R,) degrees: body az/el, world bearing/depression, PR (NaN without truth)."""
+
+    az_deg: np.ndarray
+    el_deg: np.ndarray
+    world_az_deg: np.ndarray
+    world_el_deg: np.ndarray
+    pr: np.ndarray
+    fold: np.ndarray
+    models: tuple
+
+
+def split_collections(log: FlightLog) -> dict:
+    """collection_id -> fold 0/1: per layout, collections by decreasing rows, alternately (stratified halves)."""
+    fold = {}
+    for k in range(len(log.layouts)):
+        cids = log.collection_id[log.layout_id == k]
+        u, n = np.unique(cids, return_counts=True)
+        order = sorted(zip(u.tolist(), n.tolist(), strict=True), key=lambda x: (-x[1], x[0]))
+        for j, (c, _) in enumerate(order):
+            fold.setdefault(c, (j + k) % 2)
+    return fold
+
+
+def world_logliks(log: FlightLog, model: NoiseModel, dirs: np.ndarray, rows: np.ndarray, chunk: int = 128):
+    """(len(rows), K) log-likelihood of each packet for world (NED) directions dirs (K, 3), full attitude."""
+    out = np.zeros((len(rows), dirs.shape[0]))
+    d = jnp.asarray(dirs)
+    for k, lay in enumerate(log.layouts):
+        sel = np.where(log.layout_id[rows] == k)[0]
+        look = jnp.asarray(lay.look_dirs())
+        prof, bias = model.profile_for(lay.name), jnp.asarray(model.bias_for(lay.tags))
+        sig = jnp.asarray(model.sigma_for(lay.tags))
+        for s in range(0, len(sel), chunk):
+            idx = rows[sel[s:s + chunk]]
+            u = jnp.einsum("rji,kj->rki", jnp.asarray(rotation_from_quaternion(log.quat[idx])), d)  # R^T dirs
+            g = likelihood.gains_db(prof, look, u) + bias
+            ll = likelihood.loglik(jnp.asarray(log.rss_dbm[idx]), jnp.asarray(log.censored[idx]),
+                                   jnp.asarray(log.floor_dbm[idx]), jnp.broadcast_to(sig, (len(idx), lay.n)), g,
+                                   model.nu)
+            out[sel[s:s + chunk]] = np.asarray(ll)
+    return out
+
+
+def _prior(model: NoiseModel, el_deg) -> np.ndarray:
+    return np.asarray(likelihood.log_prior_el(jnp.asarray(el_deg), model.prior_bins_deg, model.prior_logp))
+
+
+def estimate_single(log: FlightLog, model: NoiseModel, rows: np.ndarray, n_grid: int = 6000) -> np.ndarray:
+    """(len(rows), 3) NED MAP direction of each packet alone (likelihood + elevation prior)."""
+    dirs = likelihood.fibonacci_hemisphere(n_grid, -10.0)
+    ll = world_logliks(log, model, dirs, rows) + _prior(model, np.degrees(np.arcsin(dirs[:, 2])))
+    return dirs[np.argmax(ll, axis=1)]
+
+
+def estimate_fused(log: FlightLog, model: NoiseModel, rows: np.ndarray, params: fusion.FusionParams = DEFAULT_PARAMS,
+                   n_grid: int = 1200) -> np.ndarray:
+    """(len(rows), 3) NED posterior-mean direction of the causal filter, per (collection, target) track."""
+    grid = fusion.make_grid(n_grid)
+    ll = world_logliks(log, model, np.asarray(grid.dirs), rows)
+    speed = np.linalg.norm(np.nan_to_num(log.vel_ned[rows, :2]), axis=1)
+    track = segments(log, params.max_gap_s)[rows]
+    return fusion.run_tracks(ll, log.t_s[rows], speed, track, grid, params,
+                             _prior(model, np.asarray(grid.el_deg)))
+
+
+def _external(log: FlightLog, mode: str, template, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Body (az, el) degrees from the estimator engineer's code (correlation or authors-compatible mode)."""
+    try:
+        from wi2sar.doa import finder
+    except ImportError:
+        raise UserError(f"--mode {mode}: needs wi2sar.doa.finder (the estimator), not in this checkout") from None
+    az, el = np.full(len(rows), np.nan), np.full(len(rows), np.nan)
+    for k, lay in enumerate(log.layouts):
+        sel = np.where(log.layout_id[rows] == k)[0]
+        if sel.size == 0:
+            continue
+        df = finder.DirectionFinder.from_layout(template, lay, mode="authors" if mode == "authors" else "default")
+        rss = np.where(np.isfinite(log.rss_dbm[rows[sel]]), log.rss_dbm[rows[sel]], -127.0)
+        a, e, _ = df.estimate(rss)
+        az[sel], el[sel] = np.asarray(a), np.asarray(e)
+    return az, el
+
+
+def replay(log: FlightLog, mode: str = "fused", noise: NoiseModel | str = "cv", template=None,
+           params: fusion.FusionParams = DEFAULT_PARAMS) -> ReplayResult:
+    """Estimate every row of ``log``. noise: a NoiseModel, or "cv" (two-fold by collection, see module doc)."""
+    if mode not in MODES:
+        raise UserError(f"--mode {mode!r}: expected one of {', '.join(MODES)}")
+    rows_all = np.arange(log.rows)
+    fold = np.zeros(log.rows, dtype=int)
+    models: tuple = ()
+    world = np.full((log.rows, 3), np.nan)
+    az = el = None
+    if mode in ("authors", "correlation"):
+        az, el = _external(log, mode, template, rows_all)
+        wb, we = metrics.world_from_body(az, el, quat=log.quat)
+    else:
+        if isinstance(noise, str):
+            if noise != "cv":
+                raise UserError(f"noise {noise!r}: expected 'cv' or a NoiseModel")
+            f = split_collections(log)
+            fold = np.array([f[c] for c in log.collection_id])
+            if len(set(fold.tolist())) < 2:
+                raise UserError(f"{log.path}: cross-validated noise needs at least two collections; give --noise")
+            pairs = [(fit_noise(log, fold != j), fold == j) for j in (0, 1)]
+        else:
+            pairs = [(noise, np.ones(log.rows, bool))]
+        models = tuple(m for m, _ in pairs)
+        for model, test in pairs:
+            rows = np.where(test)[0]
+            if mode == "single":
+                world[rows] = estimate_single(log, model, rows)
+            else:
+                world[rows] = estimate_fused(log, model, rows, params)
+        b, e = bearing_from_world_dir(world)
+        wb, we = np.degrees(b), np.degrees(e)
+        u = np.einsum("rji,rj->ri", rotation_from_quaternion(log.quat), world)
+        a, e2 = azel_from_dir(u)
+        az, el = np.degrees(a), np.degrees(e2)
+    p = metrics.pr(wb, we, log.truth_az_deg, log.truth_el_deg)
+    return ReplayResult(az, el, wb, we, p, fold, models)
+
+
+def summarize(log: FlightLog, res: ReplayResult) -> dict:
+    """The replay JSON: estimator and baseline (the log's online estimate, its score column) on the scored rows."""
+    ev = log.evaluated()
+    out = {"rows": log.rows, **{k: v for k, v in metrics.summary(res.pr[ev]).items() if k != "rows"},
+           "scored_rows": int(np.isfinite(res.pr[ev]).sum())}
+    base = metrics.summary(log.log_score[ev], "baseline_")
+    out.update(base)
+    out["layout_rows"] = log.layout_rows()
+    out["floors_dbm"] = {k: v for k, v in log.floors.items()}
+    if len(set(res.fold.tolist())) > 1:
+        for j in (0, 1):
+            m = ev & (res.fold == j)
+            out[f"fold{j}"] = {**metrics.summary(res.pr[m]), **metrics.summary(log.log_score[m], "baseline_"),
+                               "collections": sorted(set(log.collection_id[res.fold == j].tolist()))}
+    return out

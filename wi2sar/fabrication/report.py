@@ -1,0 +1,198 @@
+"""Print report: measured on the exported mesh (shell fractions by exact booleans with spheres, bodies by
+signed volume, degenerate faces), JSON + markdown, and a cut-away picture."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import manifold3d as m3d
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Shell:
+    r_inner_mm: float
+    r_outer_mm: float
+    target_fraction: float
+    achieved_fraction: float
+    in_skin: bool = False  # the shell holds the solid skin (not a lattice shell)
+
+    @property
+    def error(self) -> float:
+        return self.achieved_fraction - self.target_fraction
+
+
+@dataclass(frozen=True)
+class MeshChecks:
+    """Topology of the exported file after a round trip (trimesh load with vertex merge, then manifold3d)."""
+
+    manifold_status: str
+    watertight: bool
+    winding_consistent: bool
+    bodies: int  # connected components with positive signed volume
+    cavities: int  # components with negative signed volume (sealed gyroid labyrinths inside the skin)
+    degenerate_faces: int  # faces with area < 1e-9 mm^2
+
+
+@dataclass(frozen=True)
+class PrintReport:
+    lens: str
+    out_path: str
+    format: str
+    resolution_mm: float
+    skin_mm: float
+    cell_mm: float
+    mixing_rule: str
+    triangles: int
+    volume_cm3: float
+    mass_g: float
+    filament_m: float
+    cost_usd: float
+    min_wall_mm: float
+    walls: dict
+    shells: list[Shell]
+    max_shell_error: float  # over lattice shells from one cell out to the skin
+    checks: MeshChecks
+    file_bytes: int
+    seconds: float
+    timings_s: dict
+    calibration: dict
+    features: dict
+    slicer: dict | None = None
+    picture: str | None = None
+    extra: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["shells"] = [asdict(s) for s in self.shells]
+        return d
+
+    def to_markdown(self) -> str:
+        lines = [f"# Print report: {self.lens}", "",
+                 f"- file: `{self.out_path}` ({self.format}, {self.file_bytes / 1e6:.1f} MB), "
+                 f"{self.triangles:,} triangles, resolution {self.resolution_mm:g} mm",
+                 f"- volume {self.volume_cm3:.1f} cm3, PLA {self.mass_g:.0f} g, filament {self.filament_m:.1f} m, "
+                 f"material cost {self.cost_usd:.2f} USD",
+                 f"- cell {self.cell_mm:g} mm, skin {self.skin_mm:g} mm, mixing rule {self.mixing_rule}",
+                 f"- thinnest wall {self.min_wall_mm:.2f} mm (nozzle {self.walls['nozzle_mm']:g} mm); "
+                 f"thin walls: {self.walls['thin_walls'] or 'none'}",
+                 f"- mesh: manifold {self.checks.manifold_status}, watertight {self.checks.watertight}, "
+                 f"winding consistent {self.checks.winding_consistent}, bodies {self.checks.bodies}, "
+                 f"cavities {self.checks.cavities}, degenerate faces {self.checks.degenerate_faces}",
+                 f"- worst lattice shell error {self.max_shell_error:+.4f}; built in {self.seconds:.1f} s"]
+        if self.slicer:
+            s = self.slicer
+            lines.append(f"- PrusaSlicer: print time {s['print_time']}, filament {s['filament_mm'] / 1000:.1f} m "
+                         f"({s['filament_cm3']:.1f} cm3)")
+        if self.picture:
+            lines += ["", f"![cut-away]({Path(self.picture).name})"]
+        lines += ["", "| r inner mm | r outer mm | target | achieved | error |", "|---|---|---|---|---|"]
+        for s in self.shells:
+            tag = " (skin)" if s.in_skin else ""
+            lines.append(f"| {s.r_inner_mm:.1f} | {s.r_outer_mm:.1f}{tag} | {s.target_fraction:.4f} | "
+                         f"{s.achieved_fraction:.4f} | {s.error:+.4f} |")
+        return "\n".join(lines) + "\n"
+
+
+def shell_edges_mm(radius_mm: float, skin_mm: float, width_mm: float = 5.0) -> np.ndarray:
+    """Radii 0, 5, 10, ... up to the skin's inner radius, then R (the skin shell) if there is a skin."""
+    inner = radius_mm - skin_mm
+    edges = list(np.arange(0.0, inner - 0.5 * width_mm + 1e-9, width_mm)) + [inner]
+    if skin_mm > 0:
+        edges.append(radius_mm)
+    return np.array(edges)
+
+
+def ball_volumes(solid: m3d.Manifold, radii_mm: np.ndarray, segments) -> tuple[np.ndarray, np.ndarray]:
+    """Volume of solid inside each ball (increasing radii, (S,)) and of the (polyhedral) balls themselves.
+    Splits from the outside in, so each boolean only sees what is left inside."""
+    vol = np.zeros(len(radii_mm))
+    ball_vol = np.zeros(len(radii_mm))
+    piece = solid
+    for i in range(len(radii_mm) - 1, -1, -1):
+        r = float(radii_mm[i])
+        if r <= 0:
+            continue
+        ball = m3d.Manifold.sphere(r, segments(r))
+        piece = piece ^ ball
+        vol[i] = piece.volume()
+        ball_vol[i] = ball.volume()
+    return vol, ball_vol
+
+
+def measure_shells(solid: m3d.Manifold, edges_mm: np.ndarray, targets: np.ndarray, skin_mm: float,
+                   segments) -> list[Shell]:
+    """Achieved PLA fraction in each shell [edges[i], edges[i+1]] of the solid. targets: (S,)."""
+    vol, bvol = ball_volumes(solid, edges_mm, segments)
+    shells = []
+    for i in range(len(edges_mm) - 1):
+        sv = bvol[i + 1] - bvol[i]
+        in_skin = skin_mm > 0 and i == len(edges_mm) - 2
+        shells.append(Shell(float(edges_mm[i]), float(edges_mm[i + 1]), float(targets[i]),
+                            float((vol[i + 1] - vol[i]) / sv), bool(in_skin)))
+    return shells
+
+
+def mesh_checks(tm) -> MeshChecks:
+    """Topology of a loaded trimesh mesh: watertight, winding, bodies/cavities by signed volume, degenerate."""
+    import trimesh
+
+    from wi2sar.fabrication.export import manifold_from_trimesh
+
+    status = manifold_from_trimesh(tm).status()
+    labels = trimesh.graph.connected_component_labels(tm.face_adjacency, node_count=len(tm.faces))
+    v = tm.vertices[tm.faces]
+    sv = np.einsum("ij,ij->i", v[:, 0], np.cross(v[:, 1], v[:, 2])) / 6.0
+    comp = np.bincount(labels, weights=sv)
+    area = tm.area_faces
+    return MeshChecks(str(status).split(".")[-1], bool(tm.is_watertight), bool(tm.is_winding_consistent),
+                      int((comp > 0).sum()), int((comp < 0).sum()), int((area < 1e-9).sum()))
+
+
+def cut_away_png(solid: m3d.Manifold, shells: list[Shell], path: str | Path, title: str) -> str:
+    """Picture: the solid cut by the plane y = 0 (lens frame x forward, z down: top up) and the shell
+    profile target vs achieved."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import PathPatch
+    from matplotlib.path import Path as MPath
+
+    # rotate so that the lens frame's y axis becomes z: slice(0) is then the x-z plane
+    rot = solid.rotate((90.0, 0.0, 0.0))
+    polys = rot.slice(0.0).to_polygons()
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 5.2), gridspec_kw={"width_ratios": [1.1, 1]})
+    verts, codes = [], []
+    for p in polys:
+        p = np.asarray(p)
+        if len(p) < 3:
+            continue
+        verts += [*p, p[0]]
+        codes += [MPath.MOVETO] + [MPath.LINETO] * (len(p) - 1) + [MPath.CLOSEPOLY]
+    if verts:
+        vv = np.asarray(verts)
+        ax.add_patch(PathPatch(MPath(vv, codes), facecolor="#c05a28", edgecolor="none"))
+        lim = np.abs(vv).max() * 1.05
+        ax.set_xlim(-lim, lim)
+        ax.set_ylim(lim, -lim)  # FRD: z down, so draw the top (-z) up
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (forward), mm")
+    ax.set_ylabel("z (down), mm")
+    ax.set_title("cut-away, plane y = 0")
+    rin = np.array([s.r_inner_mm for s in shells])
+    rout = np.array([s.r_outer_mm for s in shells])
+    mid = 0.5 * (rin + rout)
+    bx.step(np.r_[rin, rout[-1]], np.r_[[s.target_fraction for s in shells], shells[-1].target_fraction],
+            where="post", label="target", color="k")
+    bx.plot(mid, [s.achieved_fraction for s in shells], "o", color="#c05a28", label="achieved (mesh)")
+    bx.set_xlabel("radius, mm")
+    bx.set_ylabel("PLA volume fraction")
+    bx.set_title("per 5 mm shell")
+    bx.legend()
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return str(path)

@@ -1,0 +1,143 @@
+"""Geodesy and attitude pairing: WGS-84 <-> local NED/ENU (pyproj topocentric), lens -> body -> world.
+
+The local frame is PROJ's topocentric frame around a reference point (last known position or home):
+ENU/NED axes tangent to the WGS-84 ellipsoid at the reference, metres, no hand-written formulas.
+Attitude samples (ATTITUDE_QUATERNION or ATTITUDE) are kept by ``time_boot_ms`` so each direction
+estimate is rotated with the attitude nearest in vehicle time (docs/conventions.md).
+"""
+
+from __future__ import annotations
+
+import bisect
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from wi2sar import frames
+
+
+@dataclass(frozen=True)
+class LocalFrame:
+    """Local tangent frame around (lat_deg, lon_deg, alt_m) (alt: metres above the WGS-84 ellipsoid or AMSL,
+    consistently with the altitudes you pass). ``to_ned``/``from_ned`` broadcast over arrays."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float = 0.0
+    _fwd: Any = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        from pyproj import Transformer
+
+        if not (-90.0 <= self.lat_deg <= 90.0 and -180.0 <= self.lon_deg <= 360.0):
+            raise ValueError(f"LocalFrame: lat/lon out of range: {self.lat_deg}, {self.lon_deg}")
+        pipeline = (
+            "+proj=pipeline +step +proj=axisswap +order=2,1 +step +proj=unitconvert +xy_in=deg +xy_out=rad "
+            "+step +proj=cart +ellps=WGS84 "
+            f"+step +proj=topocentric +ellps=WGS84 +lat_0={self.lat_deg!r} +lon_0={self.lon_deg!r} "
+            f"+h_0={self.alt_m!r}"
+        )
+        object.__setattr__(self, "_fwd", Transformer.from_pipeline(pipeline))
+
+    # ENU --------------------------------------------------------------------------------------------
+    def to_enu(self, lat_deg, lon_deg, alt_m):
+        """Geodetic (deg, deg, m) -> local (east_m, north_m, up_m)."""
+        e, n, u = self._fwd.transform(np.asarray(lat_deg, float), np.asarray(lon_deg, float),
+                                      np.asarray(alt_m, float))
+        return _out(e), _out(n), _out(u)
+
+    def from_enu(self, east_m, north_m, up_m):
+        """Local (east_m, north_m, up_m) -> geodetic (lat_deg, lon_deg, alt_m)."""
+        from pyproj.enums import TransformDirection
+
+        lat, lon, alt = self._fwd.transform(np.asarray(east_m, float), np.asarray(north_m, float),
+                                            np.asarray(up_m, float), direction=TransformDirection.INVERSE)
+        return _out(lat), _out(lon), _out(alt)
+
+    # NED --------------------------------------------------------------------------------------------
+    def to_ned(self, lat_deg, lon_deg, alt_m):
+        """Geodetic (deg, deg, m) -> local (north_m, east_m, down_m)."""
+        e, n, u = self.to_enu(lat_deg, lon_deg, alt_m)
+        return n, e, -u
+
+    def from_ned(self, north_m, east_m, down_m):
+        """Local (north_m, east_m, down_m) -> geodetic (lat_deg, lon_deg, alt_m)."""
+        return self.from_enu(east_m, north_m, -np.asarray(down_m, float))
+
+
+def _out(x):
+    a = np.asarray(x, float)
+    return float(a) if a.ndim == 0 else a
+
+
+def lens_to_body_rotation(mount_rotation_deg=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """Lens -> body rotation from the lens spec's ``[mount] rotation_deg`` (roll, pitch, yaw; ZYX). (3, 3)."""
+    r, p, y = np.radians(np.asarray(mount_rotation_deg, float))
+    return np.asarray(frames.rotation_from_euler(r, p, y))
+
+
+def lens_to_world(az_rad, el_rad, mount_rotation_deg, rotation_body_ned):
+    """Lens direction (az CCW from nose, el depression) -> world (bearing CW from north, depression), radians.
+
+    ``rotation_body_ned``: (..., 3, 3) body->NED rotation (from the paired attitude).
+    """
+    u_lens = frames.dir_from_azel(np.asarray(az_rad, float), np.asarray(el_rad, float))
+    u_body = np.einsum("ij,...j->...i", lens_to_body_rotation(mount_rotation_deg), u_lens)
+    v = np.einsum("...ij,...j->...i", np.asarray(rotation_body_ned, float), u_body)
+    return frames.bearing_from_world_dir(v)
+
+
+class AttitudeBuffer:
+    """Recent attitudes keyed by ``time_boot_ms``; :meth:`nearest` pairs an estimate with the closest one.
+
+    Accepts ATTITUDE_QUATERNION (w, x, y, z) or ATTITUDE (roll, pitch, yaw) samples. Out-of-order samples
+    are inserted in order; a reboot (time going back by more than 10 s) clears the buffer.
+    """
+
+    def __init__(self, maxlen: int = 512):
+        self.maxlen = maxlen
+        self._t: deque[int] = deque()
+        self._r: deque[np.ndarray] = deque()
+
+    def __len__(self) -> int:
+        return len(self._t)
+
+    def add_quaternion(self, time_boot_ms: int, q_wxyz) -> None:
+        self._add(int(time_boot_ms), np.asarray(frames.rotation_from_quaternion(np.asarray(q_wxyz, float))))
+
+    def add_euler(self, time_boot_ms: int, roll_rad: float, pitch_rad: float, yaw_rad: float) -> None:
+        self._add(int(time_boot_ms), np.asarray(frames.rotation_from_euler(roll_rad, pitch_rad, yaw_rad)))
+
+    def _add(self, t: int, rot: np.ndarray) -> None:
+        if self._t and t < self._t[-1] - 10_000:
+            self._t.clear()
+            self._r.clear()
+        if not self._t or t >= self._t[-1]:
+            if self._t and t == self._t[-1]:
+                self._r[-1] = rot  # ATTITUDE and ATTITUDE_QUATERNION of the same instant: keep the latest
+                return
+            self._t.append(t)
+            self._r.append(rot)
+        else:
+            i = bisect.bisect_left(self._t, t)
+            self._t.insert(i, t)
+            self._r.insert(i, rot)
+        while len(self._t) > self.maxlen:
+            self._t.popleft()
+            self._r.popleft()
+
+    def nearest(self, time_boot_ms: int) -> tuple[int, np.ndarray] | None:
+        """(|dt| in ms, body->NED rotation) of the sample nearest in time, or None when empty."""
+        if not self._t:
+            return None
+        t = int(time_boot_ms)
+        i = bisect.bisect_left(self._t, t)
+        best = None
+        for j in (i - 1, i):
+            if 0 <= j < len(self._t):
+                dt = abs(self._t[j] - t)
+                if best is None or dt < best[0]:
+                    best = (dt, self._r[j])
+        return best

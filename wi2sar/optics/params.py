@@ -1,0 +1,85 @@
+"""Lens optics parameters: a NamedTuple pytree of differentiable leaves, built from a LensSpec.
+
+Permittivity (relative, complex, exp(-i w t) convention so loss is +i):
+
+    eps(r) = max(floor, 1 + contrast_scale (1 - (r/R)^2)) * (1 + i tan_d * alpha(r)),
+
+with alpha(r) = (eps' - 1)/(eps_m - 1) the PLA fraction of the linear rule (loss scales with the PLA
+present), and an optional solid skin of thickness ``skin_m`` (eps_m (1 + i tan_d)) replacing the outer
+shell. ``profile``: "ideal" (floor 1, contrast 1, lossless, no skin), "truncated" (the spec's floor, contrast
+1, lossless, no skin) or "spec" (everything as the spec says, skin and loss included).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+PROFILES = ("ideal", "truncated", "spec")
+
+
+class OpticsParams(NamedTuple):
+    """Pytree of the lens/element parameters (all scalars, SI units). Every leaf is differentiable."""
+
+    radius_m: float
+    freq_hz: float
+    contrast_scale: float = 1.0
+    floor: float = 1.0
+    skin_m: float = 0.0
+    material_eps: float = 2.7
+    loss_tangent: float = 0.0
+    element_exponent: float = 1.0
+    element_back_db: float = -15.0
+    element_width_m: float = 0.010
+    element_length_m: float = 0.030
+
+
+def params_from_spec(spec, profile: str = "spec", freq_hz: float | None = None,
+                     radius_m: float | None = None) -> OpticsParams:
+    """OpticsParams for a :class:`~wi2sar.spec.lens.LensSpec` under one of PROFILES (optional overrides)."""
+    from wi2sar.errors import UserError
+
+    if profile not in PROFILES:
+        raise UserError(f"--profile: expected one of {', '.join(PROFILES)}, got {profile!r}")
+    e = spec.element
+    f = float(freq_hz if freq_hz is not None else spec.freq_hz)
+    r = float(radius_m if radius_m is not None else spec.radius_m)
+    if not (1e8 <= f <= 1e12):
+        raise UserError(f"--freq-hz: expected a frequency in Hz between 1e8 and 1e12, got {f:g}")
+    if not (0 < r <= 2.0):
+        raise UserError(f"--radius-m: expected a radius in metres, > 0 and <= 2, got {r:g}")
+    common = dict(radius_m=r, freq_hz=f, material_eps=spec.material.eps_r,
+                  element_exponent=e.exponent if e.pattern == "cos" else 0.0,
+                  element_back_db=e.back_level_db if e.pattern == "cos" else 0.0,
+                  element_width_m=e.width_m, element_length_m=e.length_m)
+    if profile == "ideal":
+        return OpticsParams(contrast_scale=1.0, floor=1.0, **common)
+    if profile == "truncated":
+        return OpticsParams(contrast_scale=1.0, floor=spec.profile.floor, **common)
+    return OpticsParams(contrast_scale=spec.profile.contrast_scale, floor=spec.profile.floor,
+                        skin_m=min(spec.fabrication.skin_m, 0.25 * r), loss_tangent=spec.material.loss_tangent,
+                        **common)
+
+
+def as_arrays(p: OpticsParams, dtype=None) -> OpticsParams:
+    """All leaves as jnp scalars of one float dtype (default: jax's default float)."""
+    return OpticsParams(*(jnp.asarray(v, dtype=dtype if dtype is not None else jnp.result_type(float))
+                          for v in p))
+
+
+def eps_real(p: OpticsParams, r_over_R):
+    """Real part of the core permittivity at normalized radius (...,) -> (...,)."""
+    return jnp.maximum(p.floor, 1.0 + p.contrast_scale * (1.0 - r_over_R**2))
+
+
+def eps_complex(p: OpticsParams, r_over_R):
+    """Complex core permittivity (loss as +i, scaled by the PLA fraction). (...,) -> complex (...,)."""
+    er = eps_real(p, r_over_R)
+    alpha = (er - 1.0) / (p.material_eps - 1.0)
+    return er * (1.0 + 1j * p.loss_tangent * alpha)
+
+
+def eps_skin(p: OpticsParams):
+    """Complex permittivity of the solid skin."""
+    return p.material_eps * (1.0 + 1j * p.loss_tangent)

@@ -1,0 +1,142 @@
+"""Receive pattern of one surface antenna against the angle theta from its focal direction (wave-exact).
+
+By reciprocity the receive pattern of an antenna at the focal point equals the field that a unit plane wave
+(x-polarised, along +z) produces at the antenna moved to angle theta from the focus on the sphere
+r = probe_factor * R (Mie solution, :mod:`wi2sar.optics.mie`). E plane: phi = 0 (the polarisation plane);
+H plane: phi = 90 deg. Gains are relative to the same antenna in free space (vacuum gives 0 dB).
+
+Probes:
+- ``point``: the field component along the incident polarisation x at r = 1.02 R (the treams reference);
+- ``element``: the spec's receive element -- a w x l patch on the sphere, long side along the surface
+  projection of the polarisation, integrating the tangential field coherently (n_len x n_wid samples),
+  times the element pattern  back + (1 - back) max(cos theta, 0)^exponent  (theta from the inward normal;
+  power), which folds the element's own directivity into the composite beam.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+
+from wi2sar.optics.mie import mie_coefficients, n_max_for, total_field
+from wi2sar.optics.params import OpticsParams, as_arrays
+
+
+@dataclass(frozen=True)
+class PatternConfig:
+    """Static (hashable) discretisation of the pattern solver."""
+
+    n_max: int = 27
+    probe: str = "point"  # "point" | "element"
+    probe_factor: float = 1.02
+    n_core: int = 240
+    n_skin: int = 8
+    n_len: int = 7
+    n_wid: int = 3
+
+
+def default_config(radius_m: float, freq_hz: float, probe: str = "point", **kw) -> PatternConfig:
+    """Config with enough spherical orders for this lens size (concrete radius/frequency)."""
+    factor = kw.pop("probe_factor", 1.02)
+    return PatternConfig(n_max=n_max_for(float(radius_m), float(freq_hz), factor), probe=probe,
+                         probe_factor=factor, **kw)
+
+
+def _element_factor(p: OpticsParams, theta):
+    back = 10.0 ** (p.element_back_db / 10.0)
+    c = jnp.clip(jnp.cos(theta), 1e-9, 1.0)
+    fwd = jnp.where(jnp.cos(theta) > 1e-9, jnp.exp(p.element_exponent * jnp.log(c)), 0.0)
+    return back + (1.0 - back) * fwd
+
+
+def gain_db(p: OpticsParams, theta, phi, cfg: PatternConfig):
+    """Co-polar receive gain (dB) at angle theta (rad) off focus, in the plane at phi (rad) from the E plane.
+
+    theta, phi: broadcastable (...,) -> (...,). Differentiable in every leaf of ``p``.
+    """
+    p = as_arrays(p)
+    theta, phi = jnp.broadcast_arrays(jnp.asarray(theta, p.radius_m.dtype), jnp.asarray(phi, p.radius_m.dtype))
+    coef = mie_coefficients(p, cfg.n_max, cfg.n_core, cfg.n_skin)
+    r_p = cfg.probe_factor * p.radius_m
+    st, ct, sp, cp = jnp.sin(theta), jnp.cos(theta), jnp.sin(phi), jnp.cos(phi)
+    centre = jnp.stack([st * cp, st * sp, ct], -1)  # (..., 3)
+    xhat = jnp.array([1.0, 0.0, 0.0], dtype=centre.dtype)
+    if cfg.probe == "point":
+        field = total_field(coef, r_p, centre)
+        return 10.0 * jnp.log10(jnp.abs(field[..., 0]) ** 2 + 1e-30)
+    if cfg.probe != "element":
+        raise ValueError(f"probe must be 'point' or 'element', got {cfg.probe!r}")
+    t1 = xhat - jnp.sum(xhat * centre, -1, keepdims=True) * centre  # long side: projected polarisation
+    t1 = t1 / jnp.linalg.norm(t1, axis=-1, keepdims=True)
+    t2 = jnp.cross(centre, t1)
+    s_len = ((jnp.arange(cfg.n_len) + 0.5) / cfg.n_len - 0.5) * p.element_length_m / r_p
+    s_wid = ((jnp.arange(cfg.n_wid) + 0.5) / cfg.n_wid - 0.5) * p.element_width_m / r_p
+    offs = (s_len[:, None, None] * t1[..., None, None, :] + s_wid[None, :, None] * t2[..., None, None, :])
+    dirs = centre[..., None, None, :] + offs  # (..., L, W, 3)
+    dirs = dirs / jnp.linalg.norm(dirs, axis=-1, keepdims=True)
+    field = total_field(coef, r_p, dirs)
+    received = jnp.mean(jnp.sum(field * t1[..., None, None, :], -1), axis=(-2, -1))
+    power = jnp.abs(received) ** 2 * _element_factor(p, theta)
+    return 10.0 * jnp.log10(power + 1e-30)
+
+
+def cuts_db(p: OpticsParams, theta, cfg: PatternConfig):
+    """E-plane and H-plane cuts: theta (T,) rad -> (2, T) dB."""
+    theta = jnp.asarray(theta)
+    both = gain_db(p, jnp.stack([theta, theta]), jnp.stack([jnp.zeros_like(theta),
+                                                            jnp.full_like(theta, jnp.pi / 2)]), cfg)
+    return both
+
+
+def pattern_db(p: OpticsParams, theta, cfg: PatternConfig | None = None):
+    """Axisymmetric co-polar gain (dB): power mean of the E and H cuts. theta (T,) rad -> (T,) dB.
+
+    This is the differentiable beam model for layout co-optimisation: grad w.r.t. any leaf of ``p``.
+    ``cfg`` must be given under jit/grad when radius/frequency are traced (its n_max is static).
+    """
+    if cfg is None:
+        cfg = default_config(float(p.radius_m), float(p.freq_hz), probe="element")
+    g = cuts_db(p, theta, cfg)
+    return 10.0 * jnp.log10(0.5 * (10.0 ** (g[0] / 10.0) + 10.0 ** (g[1] / 10.0)))
+
+
+def hpbw_rad(theta, g_db):
+    """Half-power beam width (rad) of a pattern peaked near theta = 0: twice the first -3 dB crossing.
+
+    theta (T,) ascending from 0, g_db (T,). Linear interpolation between samples: differentiable in g_db.
+    Returns 2 * theta[-1] if the pattern never drops 3 dB.
+    """
+    theta = jnp.asarray(theta)
+    g_db = jnp.asarray(g_db)
+    i_pk = jnp.argmax(g_db)
+    level = g_db[i_pk] - 3.0
+    idx = jnp.arange(g_db.shape[-1])
+    below = (g_db < level) & (idx > i_pk)
+    i = jnp.argmax(below)
+    found = jnp.any(below)
+    i = jnp.maximum(i, 1)
+    g0, g1 = g_db[i - 1], g_db[i]
+    frac = (g0 - level) / jnp.where(g0 - g1 == 0, 1.0, g0 - g1)
+    cross = theta[i - 1] + frac * (theta[i] - theta[i - 1])
+    return jnp.where(found, 2.0 * cross, 2.0 * theta[-1])
+
+
+def summary(p: OpticsParams, cfg: PatternConfig, step_deg: float = 1.0) -> dict:
+    """Focal gain, E/H HPBW (degrees at the edge) and the 0..180 deg cuts of a lens (numbers, not arrays)."""
+    import numpy as np
+
+    theta = jnp.deg2rad(jnp.arange(0.0, 180.0 + 1e-9, step_deg))
+    g = jax.jit(cuts_db, static_argnums=2)(as_arrays(p), theta, cfg)
+    axi = 10.0 * jnp.log10(0.5 * (10 ** (g[0] / 10) + 10 ** (g[1] / 10)))
+    return {
+        "focal_gain_db": float(axi[0]),
+        "hpbw_e_deg": float(jnp.rad2deg(hpbw_rad(theta, g[0]))),
+        "hpbw_h_deg": float(jnp.rad2deg(hpbw_rad(theta, g[1]))),
+        "hpbw_deg": float(jnp.rad2deg(hpbw_rad(theta, axi))),
+        "theta_deg": np.asarray(jnp.rad2deg(theta)).tolist(),
+        "gain_e_db": np.asarray(g[0]).tolist(),
+        "gain_h_db": np.asarray(g[1]).tolist(),
+        "gain_db": np.asarray(axi).tolist(),
+    }

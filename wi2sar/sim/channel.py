@@ -1,0 +1,201 @@
+"""Radio channel from a phone to the drone's lens antennas: per-packet, per-antenna RSS and per-NIC decoding.
+
+    rss_i = P_tx - PL(d) - L_foliage + G_lens + (B_i(u) - B_peak) + S(drone xy) + F_i
+
+- PL: log-distance path loss ``pl_1m_db + 10 n log10(d)`` (+ 20 log10(f / f_ref)); parameters fitted to the
+  artifact's RSS-vs-distance table and working ranges (:mod:`wi2sar.sim.channel_fit`).
+- L_foliage: Weissberger's modified exponential-decay model (as ITU-R P.833 quotes it) over the length of
+  the path inside the canopy layer above the phone.
+- G_lens + B_i(u): the measured lens gain at focus plus the beam template of antenna i at the true incident
+  direction u in the lens frame (the vehicle's attitude applied), through ``wi2sar.template.lookup`` when a
+  template is given, else an analytic Gaussian beam.
+- S: spatially correlated log-normal shadowing over the drone's horizontal position (a Gaussian-kernel
+  random field, per transmitter); F_i: per-antenna Rician fading, independent per packet.
+- Receiver: chains below the noise floor read -128 (missing); values quantized to ``quant_db``; each NIC
+  decodes a frame with a logistic probability in the margin of its best chain over the sensitivity.
+
+Everything here is vectorized NumPy (the world steps in packets, not in JIT-sized batches).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+F_REF_HZ = 5.745e9
+MISSING_DBM = -128
+
+
+class ChannelParams(NamedTuple):
+    """Fitted to ../shared/data/wi2sar-ae/data/fig10_ll_effectiveness (see design/channel_fit.py)."""
+
+    pl_1m_db: float = 52.08  # path loss at 1 m, 5.745 GHz (ground test, includes the test rig's cables)
+    exponent: float = 1.745  # ground-test log-distance exponent
+    lens_gain_db: float = 8.95  # RSS gain of the lens at focus over the bare FPC antenna
+    air_exponent: float = 3.330  # air-to-ground exponent that reproduces the aerial working ranges
+    air_pl_1m_db: float = 28.06  # air-to-ground 1 m intercept (with the phone's real radiated power)
+    per_width_db: float = 1.0  # logistic width of frame decoding around the sensitivity
+    hpbw_deg: float = 60.0  # analytic beam (no template): half-power beam width
+    back_level_db: float = -18.0  # analytic beam: level far off the focus
+
+
+DEFAULT_PARAMS = ChannelParams()
+
+
+def weissberger_db(freq_hz, depth_m):
+    """Foliage excess loss (dB), Weissberger's model; f in GHz inside, depth of foliage in metres (<= 400)."""
+    f = np.asarray(freq_hz, float) / 1e9
+    d = np.clip(np.asarray(depth_m, float), 0.0, 400.0)
+    short = 0.45 * f**0.284 * d
+    long = 1.33 * f**0.284 * np.maximum(d, 1e-9) ** 0.588
+    return np.where(d < 14.0, short, long)
+
+
+def weissberger_depth_m(freq_hz, loss_db):
+    """Inverse of :func:`weissberger_db`: the foliage depth that gives ``loss_db`` (dB)."""
+    f = np.asarray(freq_hz, float) / 1e9
+    loss = np.asarray(loss_db, float)
+    at14 = 0.45 * f**0.284 * 14.0
+    return np.where(loss < at14, loss / (0.45 * f**0.284), (loss / (1.33 * f**0.284)) ** (1 / 0.588))
+
+
+def path_loss_db(dist_m, freq_hz, params: ChannelParams = DEFAULT_PARAMS, air: bool = True):
+    """Log-distance path loss (dB) at ``dist_m`` (>= 1 m): the air-to-ground fit, or the ground fit."""
+    d = np.maximum(np.asarray(dist_m, float), 1.0)
+    pl0, n = (params.air_pl_1m_db, params.air_exponent) if air else (params.pl_1m_db, params.exponent)
+    return pl0 + 10 * n * np.log10(d) + 20 * np.log10(np.asarray(freq_hz, float) / F_REF_HZ)
+
+
+def foliage_depth_m(rel_ned, canopy_m):
+    """Length (m) of the straight path inside a canopy layer of thickness ``canopy_m`` right above the phone.
+
+    rel_ned: (..., 3) phone position minus drone position (NED; +z down, so the phone is below for z > 0).
+    """
+    rel = np.asarray(rel_ned, float)
+    dist = np.linalg.norm(rel, axis=-1)
+    sin_el = np.clip(rel[..., 2] / np.maximum(dist, 1e-9), 1e-3, 1.0)
+    return np.minimum(np.asarray(canopy_m, float) / sin_el, dist)
+
+
+def analytic_gains_db(look_dirs, u, params: ChannelParams = DEFAULT_PARAMS):
+    """Gaussian beam relative to its peak (dB): look_dirs (N, 3), u (..., 3) -> (..., N), <= 0."""
+    cosang = np.clip(np.einsum("...k,nk->...n", u, look_dirs), -1, 1)
+    theta = np.degrees(np.arccos(cosang))
+    g = -3.0 * (2 * theta / params.hpbw_deg) ** 2
+    return np.maximum(g, params.back_level_db)
+
+
+class Beam:
+    """The lens beam: a template (tabulated once through ``wi2sar.template.lookup.gains_db``) or analytic.
+
+    With a template, gains relative to its peak are tabulated on a 1-degree (az, el) grid over the whole
+    sphere of lens-frame directions and looked up bilinearly (one JAX call at start, NumPy per packet).
+    """
+
+    def __init__(self, look_dirs: np.ndarray, template=None, params: ChannelParams = DEFAULT_PARAMS,
+                 step_deg: float = 1.0):
+        self.look_dirs = np.asarray(look_dirs, float)
+        self.template = template
+        self.params = params
+        self.table = None
+        if template is not None:
+            import jax.numpy as jnp
+
+            from wi2sar.frames import dir_from_azel
+            from wi2sar.template import lookup
+
+            self.step = np.radians(step_deg)
+            az = np.arange(0.0, 2 * np.pi + 1e-9, self.step)
+            el = np.arange(-np.pi / 2, np.pi / 2 + 1e-9, self.step)
+            u = dir_from_azel(az[:, None], el[None, :])
+            arrs = lookup.template_arrays(template)
+            g = np.asarray(lookup.gains_db(arrs, jnp.asarray(self.look_dirs), jnp.asarray(u)))
+            self.table = g - float(np.max(template.gain_db))  # (A, E, N)
+
+    def gains_db(self, u_lens: np.ndarray) -> np.ndarray:
+        """(..., 3) unit incident directions in the lens frame -> (..., N) gain relative to the peak (dB)."""
+        if self.table is None:
+            return analytic_gains_db(self.look_dirs, u_lens, self.params)
+        from wi2sar.frames import azel_from_dir
+
+        az, el = azel_from_dir(np.asarray(u_lens, float))
+        x = np.clip(az / self.step, 0, self.table.shape[0] - 1.0001)
+        y = np.clip((el + np.pi / 2) / self.step, 0, self.table.shape[1] - 1.0001)
+        i, j = np.floor(x).astype(int), np.floor(y).astype(int)
+        fx, fy = (x - i)[..., None], (y - j)[..., None]
+        t = self.table
+        return (t[i, j] * (1 - fx) * (1 - fy) + t[i + 1, j] * fx * (1 - fy)
+                + t[i, j + 1] * (1 - fx) * fy + t[i + 1, j + 1] * fx * fy)
+
+
+class ShadowField:
+    """Spatially correlated shadowing (dB) over the drone's horizontal position, one field per transmitter.
+
+    White Gaussian noise on a grid (cell = corr/4) smoothed by a Gaussian kernel of scale ``corr_m`` and
+    renormalized to ``sigma_db``; sampled by bilinear interpolation. Grid covers ``half_extent_m`` around 0.
+    """
+
+    def __init__(self, rng: np.random.Generator, sigma_db: float, corr_m: float, half_extent_m: float):
+        from scipy.ndimage import gaussian_filter
+
+        self.cell_m = max(corr_m / 4.0, 1.0)
+        n = int(np.ceil(2 * half_extent_m / self.cell_m)) + 3
+        self.origin_m = -half_extent_m - self.cell_m
+        white = rng.standard_normal((n, n))
+        smooth = gaussian_filter(white, sigma=corr_m / self.cell_m / 2.0, mode="wrap")
+        std = float(np.std(smooth)) or 1.0
+        self.grid = smooth / std * sigma_db
+
+    def __call__(self, north_m, east_m):
+        g = self.grid
+        x = (np.asarray(north_m, float) - self.origin_m) / self.cell_m
+        y = (np.asarray(east_m, float) - self.origin_m) / self.cell_m
+        x = np.clip(x, 0, g.shape[0] - 1.001)
+        y = np.clip(y, 0, g.shape[1] - 1.001)
+        i, j = np.floor(x).astype(int), np.floor(y).astype(int)
+        fx, fy = x - i, y - j
+        return (g[i, j] * (1 - fx) * (1 - fy) + g[i + 1, j] * fx * (1 - fy)
+                + g[i, j + 1] * (1 - fx) * fy + g[i + 1, j + 1] * fx * fy)
+
+
+def rician_db(rng: np.random.Generator, k_db: float, shape) -> np.ndarray:
+    """Per-antenna small-scale fading power (dB, mean power 1) with Rician K factor ``k_db``."""
+    k = 10 ** (k_db / 10)
+    los = np.sqrt(k / (k + 1))
+    scat = np.sqrt(1 / (2 * (k + 1))) * (rng.standard_normal(shape) + 1j * rng.standard_normal(shape))
+    return 10 * np.log10(np.maximum(np.abs(los + scat) ** 2, 1e-6))
+
+
+def quantize_dbm(rss_dbm, noise_floor_dbm: float, quant_db: float = 1.0) -> np.ndarray:
+    """Receiver reporting: round to ``quant_db``; below the noise floor -> -128 (missing), as iwlwifi does."""
+    q = np.round(np.asarray(rss_dbm, float) / quant_db) * quant_db
+    q = np.clip(q, -127, 0)
+    return np.where(np.asarray(rss_dbm) < noise_floor_dbm, MISSING_DBM, q).astype(int)
+
+
+def decode_prob(best_chain_dbm, sensitivity_dbm: float, width_db: float = 1.0):
+    """Probability that a NIC decodes a frame given its best chain's RSS (logistic in the SNR margin)."""
+    x = (np.asarray(best_chain_dbm, float) - sensitivity_dbm) / width_db
+    return 1.0 / (1.0 + np.exp(-np.clip(x, -60, 60)))
+
+
+def mean_rss_dbm(tx_power_dbm, rel_ned, freq_hz, canopy_m=0.0, params: ChannelParams = DEFAULT_PARAMS):
+    """Large-scale RSS at the lens focus (no template loss, shadowing, fading): (...,) dBm."""
+    rel = np.asarray(rel_ned, float)
+    dist = np.linalg.norm(rel, axis=-1)
+    loss = path_loss_db(dist, freq_hz, params) + weissberger_db(freq_hz, foliage_depth_m(rel, canopy_m))
+    return np.asarray(tx_power_dbm, float) - loss + params.lens_gain_db
+
+
+def working_range_m(tx_power_dbm, sensitivity_dbm, freq_hz=F_REF_HZ, lens: bool = True,
+                    params: ChannelParams = DEFAULT_PARAMS, excess_db: float = 0.0) -> float:
+    """Slant distance at which the large-scale RSS equals the sensitivity (half the frames decode)."""
+    budget = tx_power_dbm - sensitivity_dbm - excess_db + (params.lens_gain_db if lens else 0.0)
+    budget -= params.air_pl_1m_db + 20 * np.log10(freq_hz / F_REF_HZ)
+    return float(10 ** (budget / (10 * params.air_exponent)))
+
+
+__all__ = ["ChannelParams", "Beam", "ShadowField", "weissberger_db", "weissberger_depth_m", "path_loss_db",
+           "foliage_depth_m", "analytic_gains_db", "rician_db", "quantize_dbm", "decode_prob", "mean_rss_dbm",
+           "working_range_m", "DEFAULT_PARAMS", "MISSING_DBM", "F_REF_HZ"]
