@@ -100,6 +100,26 @@ def test_ctrl_client_against_real_hostapd(tmp_path):
 
 
 @needs_hostapd
+def test_event_watcher_sees_real_hostapd_events(tmp_path):
+    from wi2sar.runtime.hostapd import EventWatcher
+
+    conf, sock = _none_conf(tmp_path, "wi2sartest2")
+    p = subprocess.Popen([HOSTAPD, str(conf)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    w = EventWatcher(sock.parent, ["wi2sartest2"])
+    try:
+        _wait_for(sock)
+        assert w.poll(0.1) == [] and "wi2sartest2" in w.clients
+        p.terminate()
+        p.wait(5)
+        events = [ev.name for _i, ev in w.poll(0.5)]
+        assert "CTRL-EVENT-TERMINATING" in events or "AP-DISABLED" in events, events
+    finally:
+        w.close()
+        if p.poll() is None:
+            p.kill()
+
+
+@needs_hostapd
 def test_supervisor_restarts_and_tears_down(tmp_path):
     conf, sock = _none_conf(tmp_path, "wi2sartest1")
     sup = Supervisor([conf], hostapd=HOSTAPD)

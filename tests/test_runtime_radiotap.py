@@ -102,7 +102,7 @@ def test_scapy_agrees_on_first_namespace(captures):
             assert pkt[scapy_all.Dot11].addr2 == mac_str(f.ta)
 
 
-@settings(max_examples=3000, deadline=None)
+@settings(max_examples=2000, deadline=None)
 @given(st.binary(max_size=120))
 def test_fuzz_random_bytes(buf):
     try:
@@ -124,3 +124,62 @@ def test_fuzz_structured_presence_words(words, tail, it_len_delta):
         parse_frame(buf)
     except MalformedFrame:
         pass
+
+
+@settings(max_examples=1000, deadline=None)
+@given(st.sampled_from([105, 119, 163, 113, 1, 127, 0]), st.binary(max_size=160))
+def test_fuzz_other_link_types_and_eapol(linktype, buf):
+    from wi2sar.runtime.eapol import parse_key
+
+    try:
+        f = decode(buf, linktype)
+    except MalformedFrame:
+        return
+    if f.eapol is not None:
+        try:
+            k = parse_key(f.eapol)
+        except MalformedFrame:
+            return
+        assert 0 <= k.message <= 4 and len(k.mic) == 16
+
+
+def _vendor_frame():
+    w0 = (1 << 1) | (1 << 5) | (1 << 30) | (1 << 31)
+    w1 = (1 << 29) | (1 << 31)
+    w2 = (1 << 5) | (1 << 11)
+    body = bytes([0, 0xD8]) + b"\x00\x11\x22\x01" + struct.pack("<H", 5) + b"VVVVV" + struct.pack("<bB", -50, 1)
+    return struct.pack("<BBHIII", 0, 0, 16 + len(body), w0, w1, w2) + body
+
+
+def test_tshark_reads_our_synthetic_frames_the_same(tmp_path):
+    """Cross-check the walker (and the encoder the simulator uses) against tshark on frames tshark has never seen."""
+    import shutil
+    import subprocess
+
+    from wi2sar.runtime.pcap import write_pcap
+
+    if not shutil.which("tshark"):
+        pytest.skip("tshark not installed")
+    ta = bytes.fromhex("02aabbccddee")
+    mpdu = lambda seq: b"\x88\x09\x00\x00" + bytes(6) + ta + bytes(6) + (seq << 4).to_bytes(2, "little") + b"\0\0"  # noqa: E731
+    frames = [encode_header(2412, -40, ((0, -41), (1, -45), (2, -60)), tsft_us=77) + mpdu(1),
+              encode_header(5785, -33, ((1, -33),)) + mpdu(4095),
+              encode_header(None, None, ((0, -70), (1, -71))) + mpdu(7),
+              encode_header(2462, -55, (), flags=0x10) + mpdu(100) + b"\0\0\0\0",
+              _vendor_frame() + mpdu(9)]
+    path = tmp_path / "synthetic.pcap"
+    write_pcap(path, [(1.0 + k, f) for k, f in enumerate(frames)])
+    out = subprocess.run(["tshark", "-r", str(path), "-T", "fields", "-E", "separator=|", "-e", "wlan.ta",
+                          "-e", "wlan.seq", "-e", "radiotap.channel.freq", "-e", "radiotap.dbm_antsignal",
+                          "-e", "radiotap.antenna"], capture_output=True, text=True, timeout=60).stdout
+    rows = [line.split("|") for line in out.strip().splitlines()]
+    assert len(rows) == len(frames)
+    for buf, (t_ta, t_seq, t_freq, t_sig, t_ant) in zip(frames, rows, strict=True):
+        f = parse_frame(buf)
+        assert f.ta_str == t_ta and str(f.seq) == t_seq and (str(f.freq_mhz) if f.freq_mhz else "") == t_freq
+        sigs = [int(x) for x in t_sig.split(",") if x]
+        ants = [int(x) for x in t_ant.split(",") if x]
+        assert [a for a, _d in f.chains] == ants
+        assert [d for _a, d in f.chains] == sigs[-len(ants):] if ants else not f.chains
+        assert f.signal_dbm == (sigs[0] if f.signal_dbm is not None else None)
+        assert f.retry

@@ -16,6 +16,7 @@ that is pure and differentiable in both arguments (jax). This module builds them
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
@@ -53,6 +54,15 @@ def gaussian_gain_fn(hpbw_deg: float = 60.0, floor_db: float = -30.0, peak_db: f
     return gain_fn
 
 
+def gaussian_template(hpbw_deg: float = 60.0, floor_db: float = -30.0):
+    """The analytic Gaussian-in-dB beam as an axisymmetric :class:`~wi2sar.template.format.Template` (1 deg)."""
+    from wi2sar.template.format import Template
+
+    theta = np.arange(0.0, 181.0)
+    g = np.asarray(gaussian_db(jnp.radians(jnp.asarray(theta)), np.radians(hpbw_deg), floor_db))
+    return Template(theta, np.zeros(1), g[None], {"source": "model", "provenance": f"gaussian-in-dB HPBW {hpbw_deg:g}"})
+
+
 def template_gain_fn(template, dtype=None) -> GainFn:
     """Gain function of a :class:`~wi2sar.template.format.Template` (or prebuilt ``TemplateArrays``).
 
@@ -69,10 +79,43 @@ def template_gain_fn(template, dtype=None) -> GainFn:
     return gain_fn
 
 
-def model_gain_fn(pattern_db: Callable) -> Callable:
-    """Parametric gain function ``(params, look_dirs, u) -> (..., N)`` from ``pattern_db(params, theta_rad)``."""
+class ModelBeam(NamedTuple):
+    """A differentiable axisymmetric pattern ``pattern_db(params, theta_rad (T,)) -> (T,) dB`` whose params
+    (dict name -> scalar) are optimised inside ``bounds`` (dict name -> (lo, hi))."""
+
+    pattern_db: Callable
+    params: dict
+    bounds: dict
+
+
+def model_gain_fn(pattern_db: Callable, dtheta_deg: float = 2.0) -> Callable:
+    """Parametric gain function ``(params, look_dirs, u) -> (..., N)``: the pattern is evaluated once per call
+    on a uniform theta grid and looked up with the template interpolation (same C1 spline as templates)."""
+    from wi2sar.template.lookup import TemplateArrays, gains_db
+
+    k = int(round(180.0 / dtheta_deg))
+    theta = np.linspace(0.0, np.pi, k + 1)
 
     def gain_fn(params, look_dirs, u):
-        return pattern_db(params, off_axis_angle(look_dirs, u))
+        g = pattern_db(params, jnp.asarray(theta, look_dirs.dtype))
+        padded = jnp.concatenate([g[1:2], g, g[-2:-1], g[-3:-2]])[None, :]  # pole reflections (P = 1)
+        return gains_db(TemplateArrays(padded, jnp.asarray(np.radians(180.0 / k), look_dirs.dtype)), look_dirs, u)
 
     return gain_fn
+
+
+def optics_model_beam(spec, bounds: dict | None = None) -> ModelBeam:
+    """The optics engineer's differentiable lens+element pattern (:mod:`wi2sar.optics`) as a ModelBeam over
+    ``contrast_scale`` and ``element_exponent`` (defaults from the spec; bounds keep 1 + contrast <= eps_PLA)."""
+    from wi2sar.optics import default_config, params_from_spec, pattern_db
+
+    base = params_from_spec(spec, profile="spec")
+    cfg = default_config(base.radius_m, base.freq_hz, probe="element")
+    eps_max = spec.material.eps_r
+    bounds = bounds or {"contrast_scale": (0.3, min(1.9, eps_max - 1.0 - 1e-3)), "element_exponent": (0.0, 6.0)}
+    params = {k: float(np.clip(getattr(base, k), *bounds[k])) for k in bounds}
+
+    def pat(p, theta):
+        return pattern_db(base._replace(**p), theta, cfg)
+
+    return ModelBeam(pat, params, bounds)

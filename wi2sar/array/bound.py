@@ -24,6 +24,7 @@ import numpy as np
 from wi2sar.array.beam import GainFn
 
 PRIOR_DEG = 60.0  # default prior std of the regulariser, deg
+PRIOR_RAD = float(np.radians(PRIOR_DEG))
 
 
 class BoundMap(NamedTuple):
@@ -90,7 +91,7 @@ def heard_weights(gain_fn: GainFn, look_dirs, u, margin_db: float, softness_db: 
     return jax.nn.sigmoid((gain_fn(look_dirs, u) - peak + margin_db) / softness_db)
 
 
-def rms_bound(fisher, prior_rad: float | None = np.radians(PRIOR_DEG)):
+def rms_bound(fisher, prior_rad: float | None = PRIOR_RAD):
     """sqrt(trace (J + I/prior^2)^-1) (rad) for (..., 2, 2) Fisher matrices (2x2 closed form)."""
     if prior_rad is not None:
         fisher = fisher + jnp.eye(2, dtype=fisher.dtype) / prior_rad**2
@@ -99,7 +100,7 @@ def rms_bound(fisher, prior_rad: float | None = np.radians(PRIOR_DEG)):
     return jnp.sqrt(tr / det)
 
 
-def bound_map(gain_fn: GainFn, look_dirs, u, sigma_db=2.0, prior_rad=np.radians(PRIOR_DEG),
+def bound_map(gain_fn: GainFn, look_dirs, u, sigma_db=2.0, prior_rad=PRIOR_RAD,
               margin_db: float | None = None) -> BoundMap:
     """Bound at directions u (M, 3) for antennas looking along look_dirs (N, 3), noise sigma_db (dB).
 

@@ -137,38 +137,69 @@ def _mc_kernel(keys, truth, margin, look, cands, sigma, gain_fn):
     return est, err, jnp.sum(heard, axis=-1)
 
 
-def run_mc(gain_fn: GainFn, look_dirs, noise: NoiseModel, n_trials: int = 4000, seed: int = 0,
-           truths: np.ndarray | None = None, n_cands: int = 6000, chunk: int = 256, mesh=None) -> MCResult:
-    """Monte Carlo of the grid-ML estimator for antennas ``look_dirs`` (N, 3), body frame.
-
-    truths: (T, 3) true directions (default: n_trials uniform on the hemisphere below the lens).
-    Every trial's noise and margin derive from (seed, trial index), so results do not depend on the chunk
-    size or the number of devices.
-    """
+def _trial_inputs(noise: NoiseModel, n_trials: int, seed: int, truths):
     rng = np.random.default_rng(seed)
     if truths is None:
         z = rng.uniform(0.0, 1.0, n_trials)
         phi = rng.uniform(0.0, 2 * np.pi, n_trials)
         r = np.sqrt(1 - z * z)
         truths = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=-1)
+    margin = rng.choice(np.asarray(noise.margin_db, float), size=truths.shape[0])
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(seed), i))(jnp.arange(truths.shape[0]))
+    return np.asarray(truths, float), margin, keys
+
+
+def run_mc(gain_fn: GainFn, look_dirs, noise: NoiseModel, n_trials: int = 4000, seed: int = 0,
+           truths: np.ndarray | None = None, n_cands: int = 6000, chunk: int = 256, mesh=None,
+           estimator=None, floor_dbm: float = -92.0) -> MCResult:
+    """Monte Carlo for antennas ``look_dirs`` (N, 3), body frame; the grid-ML estimator unless ``estimator``.
+
+    truths: (T, 3) true directions (default: n_trials uniform on the hemisphere below the lens).
+    estimator: optional ``f(rss_dbm (T, N), NaN = not heard, floor floor_dbm) -> (T, 3)`` body directions
+    (e.g. :func:`doa_estimator`), applied to the same simulated snapshots.
+    Every trial's noise and margin derive from (seed, trial index), so results do not depend on the chunk
+    size or the number of devices.
+    """
+    truths, margin, keys = _trial_inputs(noise, n_trials, seed, truths)
     t = truths.shape[0]
-    margin = rng.choice(np.asarray(noise.margin_db, float), size=t)
-    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(seed), i))(jnp.arange(t))
     look = jnp.asarray(look_dirs)
     cands = jnp.asarray(hemisphere_grid(n_cands))
     # the gain is normalised to its on-axis peak so that `margin` is the on-axis level above the floor
     peak = jnp.max(jnp.diagonal(gain_fn(look, look)))
+    gfn = lambda d, u: gain_fn(d, u) - peak  # noqa: E731
 
     def kernel(k, tr, m, look, cands, sigma):
-        return _mc_kernel(k, tr, m, look, cands, sigma, lambda d, u: gain_fn(d, u) - peak)
+        est, err, heard = _mc_kernel(k, tr, m, look, cands, sigma, gfn)
+        y, hd = simulate(k, tr, gfn(look, tr), m, sigma)
+        return est, err, heard, y, hd
 
     outs = []
     for s in range(0, t, chunk):
         sl = slice(s, min(s + chunk, t))
         outs.append(sharded_map(kernel, keys[sl], jnp.asarray(truths[sl]), jnp.asarray(margin[sl]),
                                 replicated=(look, cands, jnp.asarray(noise.sigma_db, look.dtype)), mesh=mesh))
-    est, err, heard = (np.concatenate([np.asarray(o[i]) for o in outs]) for i in range(3))
-    return MCResult(np.asarray(truths), est, err, heard)
+    est, err, heard, y, hd = (np.concatenate([np.asarray(o[i]) for o in outs]) for i in range(5))
+    if estimator is not None:
+        rss = np.where(hd, y + floor_dbm, np.nan)
+        est = np.asarray(estimator(rss), float)
+        est = est / np.linalg.norm(est, axis=-1, keepdims=True)
+        err = np.degrees(np.arccos(np.clip(np.sum(est * truths, -1), -1.0, 1.0)))
+        err = np.where(np.isfinite(err), err, 180.0)  # no estimate counts as a miss
+    return MCResult(truths, est, err, heard)
+
+
+def doa_estimator(template, layout, floor_dbm: float = -92.0, **kwargs):
+    """The project's :class:`wi2sar.doa.DirectionFinder` as an ``estimator`` for :func:`run_mc`."""
+    from wi2sar.doa import DirectionFinder
+    from wi2sar.frames import dir_from_azel
+
+    df = DirectionFinder(template, layout, floor_dbm=floor_dbm, **kwargs)
+
+    def est(rss_dbm):
+        az, el, _ = df.estimate(np.where(np.isfinite(rss_dbm), rss_dbm, -127.0))
+        return dir_from_azel(np.radians(az), np.radians(el))
+
+    return est
 
 
 def summarize(res: MCResult) -> dict:

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Any, NamedTuple
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -38,7 +38,7 @@ import numpy as np
 import optax
 
 from wi2sar.array.ambiguity import ambiguity, far_mask
-from wi2sar.array.beam import GainFn, model_gain_fn, template_gain_fn
+from wi2sar.array.beam import GainFn, ModelBeam, model_gain_fn, template_gain_fn
 from wi2sar.array.bound import aggregate_rad, bound_map, hemisphere_grid, summary_deg
 from wi2sar.array.layout import Layout
 from wi2sar.errors import UserError
@@ -75,14 +75,6 @@ class Objective:
     n_dirs: int = 400
     n_truth_amb: int = 150
     n_cand_amb: int = 500
-
-
-class ModelBeam(NamedTuple):
-    """A differentiable pattern ``pattern_db(params, theta_rad)`` with params optimised inside bounds."""
-
-    pattern_db: Callable
-    params: dict
-    bounds: dict  # name -> (lo, hi)
 
 
 @dataclass
@@ -240,15 +232,20 @@ def make_loss(problem: Problem):
 def evaluate(problem: Problem, look_dirs_body, lens=None, n_dirs: int = 900) -> dict:
     """Bound summary (deg), ambiguity (hard max, mean and p90 over truths) and constraint check of a layout."""
     o = problem.objective
-    d = jnp.asarray(look_dirs_body)
-    gfn = lambda dd, uu: problem.gain(lens, dd, uu)  # noqa: E731
-    u = hemisphere_grid(n_dirs)
-    b = bound_map(gfn, d, jnp.asarray(u), o.sigma_db, np.radians(o.prior_deg), o.margin_db).bound_rad
-    ua, va = hemisphere_grid(300), hemisphere_grid(1500)
-    a = np.asarray(ambiguity(gfn, d, jnp.asarray(ua), jnp.asarray(va), far_mask(ua, va, o.exclude_deg)))
+    u, ua, va = hemisphere_grid(n_dirs), hemisphere_grid(300), hemisphere_grid(1500)
+    mask = far_mask(ua, va, o.exclude_deg)
+
+    @jax.jit
+    def core(d, lens):
+        gfn = lambda dd, uu: problem.gain(lens, dd, uu)  # noqa: E731
+        b = bound_map(gfn, d, u, o.sigma_db, np.radians(o.prior_deg), o.margin_db).bound_rad
+        return b, ambiguity(gfn, d, ua, va, mask)
+
+    b, a = core(jnp.asarray(look_dirs_body), lens)
+    a = np.asarray(a)
     return {"bound": summary_deg(b), "objective_bound_deg": float(np.degrees(aggregate_rad(b, o.power))),
             "ambiguity_mean": float(a.mean()), "ambiguity_p90": float(np.percentile(a, 90)),
-            "constraints": check_layout(np.asarray(d), problem.constraints)}
+            "constraints": check_layout(np.asarray(look_dirs_body), problem.constraints)}
 
 
 def optimize_dirs(problem: Problem, init_dirs: np.ndarray, steps: int = 300, learning_rate: float = 0.03,
@@ -354,5 +351,4 @@ def problem_for(spec, template, constraints: Constraints | None = None, objectiv
 
 
 __all__ = ["Constraints", "Objective", "ModelBeam", "Problem", "optimize_layout", "evaluate", "check_layout",
-           "constraints_for", "element_spacing_deg", "assign_nics", "problem_for", "layout_dirs_body",
-           "dir_from_azel"]
+           "constraints_for", "element_spacing_deg", "assign_nics", "problem_for", "layout_dirs_body"]

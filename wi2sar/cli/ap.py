@@ -85,14 +85,23 @@ def _run(args) -> int:
         for line in sup.plan():
             print(line)
         return 0
+    from wi2sar.runtime.hostapd import EventWatcher, config_interface
+
     logging.basicConfig(level=logging.INFO, stream=sys.stderr)
+    names = [config_interface(c) for c in confs]
+    watch = EventWatcher(names[0][1] or "/var/run/hostapd", [n for n, _ in names if n])
     t_end = None if args.duration_s is None else time.monotonic() + args.duration_s
-    with sup:
-        while t_end is None or time.monotonic() < t_end:
-            sup.poll()
-            if not sup.procs:
-                raise UserError("every hostapd gave up (see the log above)")
-            time.sleep(1.0)
+    try:
+        with sup:
+            while t_end is None or time.monotonic() < t_end:
+                sup.poll()
+                if not sup.procs:
+                    raise UserError("every hostapd gave up (see the log above)")
+                for iface, ev in watch.poll(1.0):  # station events as JSON lines on stdout
+                    print(json.dumps({"t_s": time.time(), "interface": iface, "event": ev.name, "mac": ev.mac}),
+                          flush=True)
+    finally:
+        watch.close()
     return 0
 
 

@@ -10,8 +10,8 @@ Since y - ybar sums to zero over the mask, the numerator needs no de-meaned s, a
 ||s - sbar||^2_m = (s^2 . m) - (s . m)^2 / n: three mat-vecs against a precomputed (G, N) table.
 
 Search: argmax over a grid table (:mod:`wi2sar.doa.grid`), then coarse-to-fine refinement on the
-continuous template lookup (5 x 5 tangent-plane patches, step halving each level), so the answer is
-sub-grid. Scores are pluggable: any ``score(gains (G, N), y (N,), mask (N,)) -> (G,)``, higher is better
+continuous template lookup (a pattern search: 3 x 3 tangent-plane patches around the best point, step
+halving each level), so the answer is sub-grid. Scores are pluggable: any ``score(gains (G, N), y (N,), mask (N,)) -> (G,)``, higher is better
 (e.g. the likelihood of :mod:`wi2sar.doa.likelihood`), used for the grid and the refinement alike.
 Batched over any leading shape (targets, snapshots, ...) in one jitted call.
 """
@@ -26,10 +26,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wi2sar.template.lookup import TemplateArrays, antenna_frames, gains_db
+from wi2sar.template.lookup import TemplateArrays, _catmull_rom, antenna_frames, gains_db, interp
 
 MISSING_DBM = -127.0  # the logs' "no reading" (-127, -128); anything <= this is missing
 Score = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
+KZ = 4096  # z = cos(theta) samples of the fast axisymmetric lookup (max |error| ~1e-3 dB on smooth beams)
 
 
 class GridTable(NamedTuple):
@@ -37,7 +38,10 @@ class GridTable(NamedTuple):
 
     dirs: (G, 3) candidate directions, body frame, z >= 0; gains: (G, N) s_i(u_g) dB; gains_sq: gains^2;
     frames: (N, 3, 3) antenna frames (rows e1, e2, d) rotated into the body frame; tpl: the lookup;
-    spacing_rad: () mean grid spacing (the first refinement step is half of it).
+    spacing_rad: () mean grid spacing (the first refinement step is half of it);
+    zgain: (KZ + 4,) an axisymmetric template resampled uniformly in z = cos(theta) (B is a smooth
+    function of z, even at the poles), padded for the cubic: the refinement's fast path, no arctan/sqrt;
+    () placeholder for general templates; dz: its step.
     """
 
     dirs: jax.Array
@@ -46,6 +50,8 @@ class GridTable(NamedTuple):
     frames: jax.Array
     tpl: TemplateArrays
     spacing_rad: jax.Array
+    zgain: jax.Array
+    dz: jax.Array
 
 
 class Estimate(NamedTuple):
@@ -73,7 +79,24 @@ def build_table(tpl: TemplateArrays, look_dirs: np.ndarray, grid_dirs: np.ndarra
     dirs = jnp.asarray(grid_dirs, dtype)
     fr = jnp.asarray(frames, dtype)
     gains = jax.jit(gains_db)(tpl, fr[:, 2], dirs, fr)
-    return GridTable(dirs, gains, gains * gains, fr, tpl, jnp.asarray(np.radians(spacing_deg), dtype))
+    if tpl.axisymmetric:
+        z = np.linspace(-1.0, 1.0, KZ + 1)
+        v = np.asarray(interp(tpl, jnp.asarray(np.arccos(z), dtype), jnp.zeros(z.size, dtype)), float)
+        zg = np.concatenate([[2 * v[0] - v[1]], v, [2 * v[-1] - v[-2], 3 * v[-1] - 2 * v[-2]]])
+    else:
+        zg = np.zeros(())
+    return GridTable(dirs, gains, gains * gains, fr, tpl, jnp.asarray(np.radians(spacing_deg), dtype),
+                     jnp.asarray(zg, dtype), jnp.asarray(2.0 / KZ, dtype))
+
+
+def table_gains(table: GridTable, u: jax.Array) -> jax.Array:
+    """Template gains (..., N) of the table's antennas for body-frame directions u (..., 3)."""
+    if table.zgain.ndim == 0:
+        return gains_db(table.tpl, table.frames[:, 2], u, table.frames)
+    t = (u @ table.frames[:, 2].T + 1.0) / table.dz
+    i = jnp.clip(jnp.floor(t), 0, KZ - 1)
+    w = _catmull_rom(t - i)
+    return jnp.sum(w * table.zgain[i.astype(jnp.int32)[..., None] + jnp.arange(4)], axis=-1)
 
 
 def valid_mask(rss_dbm: jax.Array, floor_dbm: float | None = None) -> jax.Array:
@@ -105,7 +128,7 @@ def correlation_score(gains: jax.Array, y: jax.Array, mask: jax.Array, gains_sq:
     return num * jax.lax.rsqrt(jnp.maximum(var, 1e-6))
 
 
-def _patch(u0: jax.Array, step: jax.Array, half: int = 2) -> jax.Array:
+def _patch(u0: jax.Array, step: jax.Array, half: int = 1) -> jax.Array:
     """(2 half + 1)^2 directions on a tangent-plane square around u0, spacing ``step`` rad; z clipped >= 0."""
     ref = jnp.where(jnp.abs(u0[2]) > 0.9, jnp.array([1.0, 0.0, 0.0], u0.dtype), jnp.array([0.0, 0.0, 1.0], u0.dtype))
     t1 = jnp.cross(ref, u0)
@@ -118,29 +141,62 @@ def _patch(u0: jax.Array, step: jax.Array, half: int = 2) -> jax.Array:
     return p / jnp.linalg.norm(p, axis=1, keepdims=True)
 
 
+def _quadratic_peak(u0, cand, sc, step, peak):
+    """Newton step on the quadratic through 3 x 3 patch scores (rows b = -1, 0, 1; columns a = -1, 0, 1,
+    as :func:`_patch` orders them); falls back to the best sample if not a clear interior maximum."""
+    s = sc.reshape(3, 3)
+    ga = (s[1, 2] - s[1, 0]) / 2
+    gb = (s[2, 1] - s[0, 1]) / 2
+    haa = s[1, 2] - 2 * s[1, 1] + s[1, 0]
+    hbb = s[2, 1] - 2 * s[1, 1] + s[0, 1]
+    hab = (s[2, 2] - s[2, 0] - s[0, 2] + s[0, 0]) / 4
+    det = haa * hbb - hab * hab
+    ok = (haa < 0) & (det > 0)
+    sdet = jnp.where(ok, det, 1.0)
+    da = -(hbb * ga - hab * gb) / sdet
+    db = -(haa * gb - hab * ga) / sdet
+    ok = ok & (jnp.abs(da) <= 1.0) & (jnp.abs(db) <= 1.0)
+    pred = s[1, 1] + 0.5 * (ga * da + gb * db)
+    # the patch's tangent basis: a along cand[5] - u0, b along cand[7] - u0 (offsets +1 in a / b)
+    ta = (cand[5] - u0) / jnp.tan(step)
+    tb = (cand[7] - u0) / jnp.tan(step)
+    uq = u0 + jnp.tan(step * da) * ta + jnp.tan(step * db) * tb
+    uq = uq.at[2].set(jnp.maximum(uq[2], 0.0))
+    uq = uq / jnp.linalg.norm(uq)
+    k = jnp.argmax(sc)
+    best_u = jnp.where(sc[k] > peak, cand[k], u0)
+    best = jnp.maximum(sc[k], peak)
+    use_q = ok & (pred >= best)
+    return jnp.where(use_q, uq, best_u), jnp.where(use_q, pred, best)
+
+
 def _is_correlation(score) -> bool:
     return score is correlation_score
 
 
-def _estimate_one(table: GridTable, y: jax.Array, mask: jax.Array, score: Score, levels: int,
-                  lobe_deg: float) -> Estimate:
-    y = y.astype(table.gains.dtype)
+def _grid_stage(table: GridTable, y: jax.Array, mask: jax.Array, score: Score, lobe_deg: float):
+    """Grid argmax for one snapshot: (u (3,), peak, second-lobe score)."""
     grid_score = (correlation_score(table.gains, y, mask, table.gains_sq) if _is_correlation(score)
                   else score(table.gains, y, mask))
     g = jnp.argmax(grid_score)
     u = table.dirs[g]
-    peak = grid_score[g]
     far = table.dirs @ u < np.cos(np.radians(lobe_deg))
-    second = jnp.max(jnp.where(far, grid_score, -jnp.inf))
+    return u, grid_score[g], jnp.max(jnp.where(far, grid_score, -jnp.inf))
+
+
+def _refine_stage(table: GridTable, y: jax.Array, mask: jax.Array, u: jax.Array, peak: jax.Array, second,
+                  score: Score, levels: int) -> Estimate:
+    """Pattern search from the grid point (unrolled levels, step halving), then the few-antenna fallback."""
     step = table.spacing_rad * 0.5
-    for _ in range(levels):
-        cand = _patch(u, step)
-        gc = gains_db(table.tpl, table.frames[:, 2], cand, table.frames)
-        sc = score(gc, y, mask)
-        k = jnp.argmax(sc)
-        better = sc[k] > peak
-        u = jnp.where(better, cand[k], u)
-        peak = jnp.maximum(sc[k], peak)
+    for level in range(levels):
+        cand = _patch(u, step, 1)
+        sc = score(table_gains(table, cand), y, mask)
+        if level == levels - 1:  # last level: jump to the peak of the quadratic through the 3 x 3 scores
+            u, peak = _quadratic_peak(u, cand, sc, step, peak)
+        else:
+            k = jnp.argmax(sc)
+            u = jnp.where(sc[k] > peak, cand[k], u)
+            peak = jnp.maximum(sc[k], peak)
         step = step * 0.5
     n = jnp.sum(mask)
     # fewer than 3 antennas: the correlation is undefined/degenerate; fall back to the power-weighted
@@ -149,8 +205,7 @@ def _estimate_one(table: GridTable, y: jax.Array, mask: jax.Array, score: Score,
     uf = w @ table.frames[:, 2]
     uf = uf.at[2].set(jnp.maximum(uf[2], 0.0))
     uf = uf / jnp.maximum(jnp.linalg.norm(uf), 1e-9)
-    few = n < 3
-    u = jnp.where(few, uf, u)
+    u = jnp.where(n < 3, uf, u)
     nan = jnp.array(jnp.nan, u.dtype)
     u = jnp.where(n >= 1, u, nan)
     ok = n >= 3
@@ -160,18 +215,47 @@ def _estimate_one(table: GridTable, y: jax.Array, mask: jax.Array, score: Score,
 
 
 @partial(jax.jit, static_argnames=("score", "levels", "lobe_deg"))
-def estimate(table: GridTable, y: jax.Array, mask: jax.Array, score: Score = correlation_score, levels: int = 4,
+def _single(table, y, mask, score, levels, lobe_deg):
+    y = y.astype(table.gains.dtype)
+    u, peak, second = _grid_stage(table, y, mask, score, lobe_deg)
+    return _refine_stage(table, y, mask, u, peak, second, score, levels)
+
+
+CHUNK = 64  # snapshots per vmapped grid block: keeps the (chunk, G) scores in cache (5x faster than one vmap)
+
+
+@partial(jax.jit, static_argnames=("score", "levels", "lobe_deg"))
+def _batch(table, y, mask, score, levels, lobe_deg):
+    y = y.astype(table.gains.dtype)
+    b, n = y.shape
+    c = min(CHUNK, b)
+    pad = (-b) % c
+    yp = jnp.concatenate([y, jnp.zeros((pad, n), y.dtype)]).reshape(-1, c, n)
+    mp = jnp.concatenate([mask, jnp.zeros((pad, n), mask.dtype)]).reshape(-1, c, n)
+    def block(am):
+        a, m = am
+        u, peak, second = jax.vmap(lambda a1, m1: _grid_stage(table, a1, m1, score, lobe_deg))(a, m)
+        return jax.vmap(lambda *x: _refine_stage(table, *x, score, levels))(a, m, u, peak, second)
+
+    out = jax.lax.map(block, (yp, mp))
+    return jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:])[:b], out)
+
+
+def estimate(table: GridTable, y: jax.Array, mask: jax.Array, score: Score = correlation_score, levels: int = 3,
              lobe_deg: float = 30.0) -> Estimate:
     """Direction estimates for snapshots y (..., N) dBm with masks (..., N) (see :func:`valid_mask`).
 
     score: grid score function (static; default the paper's correlation); levels: refinement levels
-    (each halves the step, starting at half the grid spacing); lobe_deg: exclusion radius for the margin.
-    Returns an :class:`Estimate` with leading shape (...). Compiled once per input shape and settings.
+    (each halves the step, starting at half the grid spacing; the last one ends with a quadratic
+    interpolation step, so 3 levels on a 3-deg grid resolve ~0.1 deg); lobe_deg: exclusion radius for the margin.
+    Returns an :class:`Estimate` with leading shape (...). One snapshot (N,) takes the unbatched jitted
+    path (lowest latency); any other leading shape is flattened to (B, N) for one vmapped jitted call,
+    so it compiles once per (B, N) and settings.
     """
-    lead = y.shape[:-1]
-    n = y.shape[-1]
-    fn = partial(_estimate_one, table, score=score, levels=levels, lobe_deg=lobe_deg)
-    if not lead:
-        return fn(y, mask)
-    out = jax.vmap(fn)(y.reshape(-1, n), mask.reshape(-1, n))
+    y = jnp.asarray(y)
+    mask = jnp.asarray(mask)
+    if y.ndim == 1:
+        return _single(table, y, mask, score, levels, lobe_deg)
+    lead, n = y.shape[:-1], y.shape[-1]
+    out = _batch(table, y.reshape(-1, n), mask.reshape(-1, n), score, levels, lobe_deg)
     return jax.tree_util.tree_map(lambda a: a.reshape(lead + a.shape[1:]), out)

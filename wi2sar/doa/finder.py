@@ -25,7 +25,7 @@ class DirectionFinder:
     """
 
     def __init__(self, template, layout, mount_rotation=None, floor_dbm: float | None = None,
-                 grid: str = "fibonacci", spacing_deg: float = 3.0, levels: int = 4, score=None, dtype=None):
+                 grid: str = "fibonacci", spacing_deg: float = 3.0, levels: int = 3, score=None, dtype=None):
         import jax.numpy as jnp
 
         from wi2sar.doa.estimator import build_table, correlation_score

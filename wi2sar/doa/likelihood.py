@@ -32,10 +32,17 @@ def profile_from_template(template) -> GainProfile:
 
 
 def gains_db(profile: GainProfile, look_dirs, u):
-    """Gains (..., K, N) dB toward directions u (..., K, 3) of antennas looking along look_dirs (..., N, 3)."""
+    """Gains (..., K, N) dB toward directions u (..., K, 3) of antennas looking along look_dirs (..., N, 3).
+
+    profile.gain_db: (T,) shared by all antennas, or (N, T) one profile per antenna."""
     cos = jnp.einsum("...ki,...ni->...kn", u, look_dirs)
     theta = jnp.degrees(jnp.arccos(jnp.clip(cos, -1.0, 1.0)))
-    return jnp.interp(theta, jnp.asarray(profile.theta_deg, theta.dtype), jnp.asarray(profile.gain_db, theta.dtype))
+    t = jnp.asarray(profile.theta_deg, theta.dtype)
+    g = jnp.asarray(profile.gain_db, theta.dtype)
+    if g.ndim == 1:
+        return jnp.interp(theta, t, g)
+    per = jax.vmap(lambda th, gi: jnp.interp(th, t, gi), in_axes=(-1, 0), out_axes=-1)
+    return per(theta, g)
 
 
 def log_prior_el(el_deg, bins_deg, log_density):

@@ -44,6 +44,11 @@ class NoiseModel:
     def profile_for(self, layout_name: str = "") -> GainProfile:
         return self.profiles.get(layout_name, self.profiles[""])
 
+    def antenna_profiles(self, layout) -> GainProfile:
+        """Per-antenna profiles of a Layout: gain_db (N, T) (per look-elevation ring where fitted)."""
+        ps = [_lookup(self.profiles, layout.name, float(e)) for e in layout.el_deg]
+        return GainProfile(ps[0].theta_deg, np.stack([p.gain_db for p in ps]))
+
     def sigma_for(self, tags) -> np.ndarray:
         """(N,) noise scale of the antennas ``tags``."""
         return np.array([self.sigma_db.get(t, self.sigma_default_db) for t in tags])
@@ -82,6 +87,10 @@ def load_noise(path: str | Path = DEFAULT_PATH) -> NoiseModel:
         raise UserError(f"{path}: not a {FORMAT} file ({exc})") from None
 
 
+def _lookup(profiles: dict, layout_name: str, ring_el_deg: float) -> GainProfile:
+    return profiles.get(f"{layout_name}@{ring_el_deg:g}", profiles.get(layout_name, profiles[""]))
+
+
 def truth_body_dirs(log) -> np.ndarray:
     """(R, 3) body-frame (FRD) unit vectors toward the phone, from the truth and the logged quaternion."""
     v = world_dir_from_bearing(np.radians(log.truth_az_deg), np.radians(log.truth_el_deg))
@@ -101,7 +110,7 @@ def _off_axis(log, rows) -> np.ndarray:
 
 
 def fit_noise(log, rows: np.ndarray | None = None, profile: GainProfile | None = None, nu: float = 4.0,
-              prior_weight: float = 1.0, min_layout_rows: int = 100) -> NoiseModel:
+              prior_weight: float = 1.0, min_layout_rows: int = 100, by_ring: bool = False) -> NoiseModel:
     """Fit a NoiseModel on the rows ``rows`` (bool (R,), default: all with truth) of a FlightLog.
 
     profile None: the gain profile is fitted too (knots every 15 deg off axis, least squares with a per-packet
@@ -129,23 +138,37 @@ def fit_noise(log, rows: np.ndarray | None = None, profile: GainProfile | None =
         x = x * o
         return (x - x.sum(1, keepdims=True) / n[sel][..., None]) * o
 
-    def fit(sel, basis_knots):
-        x = np.concatenate([centred(_hat(theta[sel], basis_knots), sel), centred(onehot[sel], sel)], axis=-1)
+    look_el = np.stack([lay.el_deg for lay in log.layouts])[log.layout_id[rows][use]]  # (R, N) ring of each
+    rings = sorted(set(look_el.ravel().tolist()))
+
+    def fit(sel, basis_knots, by_ring=False):
+        h = _hat(theta[sel], basis_knots)
+        if by_ring:  # one profile per look-elevation ring: (R, N, G * K)
+            ring1 = (look_el[sel][..., None] == np.array(rings)).astype(float)
+            h = (ring1[..., :, None] * h[..., None, :]).reshape(*h.shape[:2], -1)
+        k = h.shape[-1]
+        x = np.concatenate([centred(h, sel), centred(onehot[sel], sel)], axis=-1)
         a = np.linalg.lstsq(x.reshape(-1, x.shape[-1]), r_c[sel].ravel(), rcond=None)[0]
-        return a[:basis_knots.size] - a[:basis_knots.size].max(), a[basis_knots.size:]
+        prof = a[:k].reshape(-1, basis_knots.size)
+        return prof - prof.max(axis=1, keepdims=True), a[k:]
 
     profiles, bias = {}, {}
     if profile is None:
         a, b = fit(np.ones(len(names), bool), KNOTS_DEG)
-        profiles[""] = GainProfile(KNOTS_DEG.copy(), a)
-        bias = dict(zip(utags, (b - b.mean()).tolist()))
+        profiles[""] = GainProfile(KNOTS_DEG.copy(), a[0])
+        bias = dict(zip(utags, (b - b.mean()).tolist(), strict=True))
         for name in sorted(set(names.tolist())):
             sel = names == name
             if sel.sum() >= min_layout_rows:
-                profiles[name] = GainProfile(KNOTS_DEG.copy(), fit(sel, KNOTS_DEG)[0])
+                profiles[name] = GainProfile(KNOTS_DEG.copy(), fit(sel, KNOTS_DEG)[0][0])
+                if by_ring:
+                    for ring, prof in zip(rings, fit(sel, KNOTS_DEG, True)[0], strict=True):
+                        if np.any(look_el[sel] == ring):
+                            profiles[f"{name}@{ring:g}"] = GainProfile(KNOTS_DEG.copy(), prof)
     else:
         profiles[""] = profile
-    g = np.stack([np.interp(theta[i], *profiles.get(names[i], profiles[""])) for i in range(len(names))])
+    g = np.stack([[np.interp(theta[i, j], *_lookup(profiles, names[i], look_el[i, j])) for j in range(theta.shape[1])]
+                  for i in range(len(names))])
     g = g + np.vectorize(lambda t: bias.get(t, 0.0))(tags)
     g_c = (g - (g * obs).sum(1, keepdims=True) / n) * obs
     resid = np.where(obs, r_c - g_c, np.nan) * np.sqrt(n / np.maximum(n - 1, 1))  # undo the offset's dof

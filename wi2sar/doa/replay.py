@@ -9,10 +9,13 @@ halves, stratified by layout, and each half is estimated with the model fitted o
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
+from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
+from tqdm import tqdm
 
 from wi2sar.doa import fusion, likelihood, metrics
 from wi2sar.doa.flightlog import FlightLog, segments
@@ -56,7 +59,7 @@ def world_logliks(log: FlightLog, model: NoiseModel, dirs: np.ndarray, rows: np.
     for k, lay in enumerate(log.layouts):
         sel = np.where(log.layout_id[rows] == k)[0]
         look = jnp.asarray(lay.look_dirs())
-        prof, bias = model.profile_for(lay.name), jnp.asarray(model.bias_for(lay.tags))
+        prof, bias = model.antenna_profiles(lay), jnp.asarray(model.bias_for(lay.tags))
         sig = jnp.asarray(model.sigma_for(lay.tags))
         for s in range(0, len(sel), chunk):
             idx = rows[sel[s:s + chunk]]
@@ -91,21 +94,42 @@ def estimate_fused(log: FlightLog, model: NoiseModel, rows: np.ndarray, params: 
                              _prior(model, np.asarray(grid.el_deg)))
 
 
+SHEET = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "wi2sar-ae" / "algorithm" / "data" / \
+    "case5-3d" / "sheet.tsv"
+
+
 def _external(log: FlightLog, mode: str, template, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Body (az, el) degrees from the estimator engineer's code (correlation or authors-compatible mode)."""
-    try:
-        from wi2sar.doa import finder
-    except ImportError:
-        raise UserError(f"--mode {mode}: needs wi2sar.doa.finder (the estimator), not in this checkout") from None
+    """Body (az, el) degrees, per packet, from the estimator engineer's code.
+
+    authors: their released algorithm (wi2sar.doa.authors, chamber-sheet torus template), no smoothing;
+    correlation: our DirectionFinder with ``template`` (a Template; default the chamber-sheet template),
+    each collection's floor censored.
+    """
     az, el = np.full(len(rows), np.nan), np.full(len(rows), np.nan)
+    rss_all = np.where(np.isfinite(log.rss_dbm[rows]), log.rss_dbm[rows], -127.0)
+    if mode == "authors":
+        from wi2sar.doa.authors import authors_model, estimate_authors
+
+        if not SHEET.is_file():
+            raise UserError(f"{SHEET}: chamber sheet not found (needed by --mode authors)")
+        model = authors_model(SHEET)
+        for i, r in enumerate(tqdm(rows, desc="authors", unit="pkt", file=sys.stderr, disable=None)):
+            lay = log.layouts[log.layout_id[r]]
+            az[i], el[i], _ = estimate_authors(model, np.round(lay.az_deg), np.round(lay.el_deg), rss_all[i])
+        return az, el
+    from wi2sar.doa.finder import DirectionFinder
+
+    if template is None:
+        from wi2sar.template.chamber import template_from_chamber
+
+        template = template_from_chamber(SHEET)
     for k, lay in enumerate(log.layouts):
-        sel = np.where(log.layout_id[rows] == k)[0]
-        if sel.size == 0:
-            continue
-        df = finder.DirectionFinder.from_layout(template, lay, mode="authors" if mode == "authors" else "default")
-        rss = np.where(np.isfinite(log.rss_dbm[rows[sel]]), log.rss_dbm[rows[sel]], -127.0)
-        a, e, _ = df.estimate(rss)
-        az[sel], el[sel] = np.asarray(a), np.asarray(e)
+        df = DirectionFinder(template, lay)
+        for floor in np.unique(log.floor_dbm[rows]):
+            sel = np.where((log.layout_id[rows] == k) & (log.floor_dbm[rows] == floor))[0]
+            if sel.size:
+                a, e, _ = df.estimate(rss_all[sel], floor_dbm=float(floor) if floor > -127 else None)
+                az[sel], el[sel] = a, e
     return az, el
 
 

@@ -103,9 +103,10 @@ def assemble(sheet: m3d.Manifold, R: float, skin: float, face_z: float | None, p
             shell, cut = shell - cut, None
         body = (sheet ^ clip) + shell
     else:
+        if face_z is not None:  # plate first, then one cut by the outer solid: no coincident faces
+            slab = m3d.Manifold.cube((2 * R + 4, 2 * R + 4, plate + 1.0), center=True)
+            sheet = sheet + slab.translate((0.0, 0.0, face_z + 0.5 * (plate - 1.0)))
         body = sheet ^ outer
-        if face_z is not None:
-            body = body + (outer - features.capped_ball(R + 1.0, face_z + plate, segments))
     if cut is not None:
         body = body - cut
     return body
@@ -179,6 +180,7 @@ def build_lens_mesh(spec: LensSpec, out_path: str | Path, options: BuildOptions 
     status = body.status()
     if status != m3d.Error.NoError:
         raise RuntimeError(f"boolean assembly failed: {status}")
+    body, collapsed = export.clean_solid(body)
     triangles = body.num_tri()
     volume_mm3 = body.volume()
     timings["booleans"] = time.perf_counter() - t0
@@ -225,7 +227,7 @@ def build_lens_mesh(spec: LensSpec, out_path: str | Path, options: BuildOptions 
              "pocket_depth_mm": depth if pockets else 0.0, "pocket_size_mm": [spec.element.length_m * 1e3,
                                                                               spec.element.width_m * 1e3],
              "mount_face_diameter_mm": opts.mount_face_mm, "mount_face_z_mm": face_z,
-             "loose_fragments_dropped": dropped}
+             "loose_fragments_dropped": dropped, "microscopic_faces_collapsed": collapsed}
     rep = report.PrintReport(
         lens=spec.name, out_path=str(out), format=out.suffix.lower().lstrip("."), resolution_mm=h, skin_mm=skin,
         cell_mm=a, mixing_rule=spec.fabrication.mixing_rule, triangles=int(triangles),

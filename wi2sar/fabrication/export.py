@@ -60,3 +60,39 @@ def manifold_from_trimesh(tm) -> m3d.Manifold:
     """manifold3d solid from a trimesh mesh (after a file round trip)."""
     return m3d.Manifold(m3d.Mesh(np.ascontiguousarray(tm.vertices, dtype=np.float32),
                                  np.ascontiguousarray(tm.faces, dtype=np.uint32)))
+
+
+def collapse_short_edges(v: np.ndarray, f: np.ndarray, eps_mm: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """Merge the ends of edges shorter than eps (tiny triangles the booleans leave where a lattice edge
+    passes a sphere vertex) and drop the faces that vanish. Returns verts, faces, faces removed.
+    (manifold3d's simplify keeps them: they lie on the seam between two input meshes.)"""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    short = np.linalg.norm(v[e[:, 0]].astype(np.float64) - v[e[:, 1]], axis=1) < eps_mm
+    if not short.any():
+        return v, f, 0
+    e = e[short]
+    n = len(v)
+    graph = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    _, label = connected_components(graph, directed=False)
+    f2 = label[f]
+    keep = (f2[:, 0] != f2[:, 1]) & (f2[:, 1] != f2[:, 2]) & (f2[:, 2] != f2[:, 0])
+    used, inv = np.unique(f2[keep], return_inverse=True)
+    pos = np.zeros((label.max() + 1, 3))
+    np.add.at(pos, label, v.astype(np.float64))
+    pos /= np.bincount(label)[:, None]
+    return pos[used].astype(np.float32), inv.reshape(-1, 3).astype(np.uint32), int((~keep).sum())
+
+
+def clean_solid(solid: m3d.Manifold, eps_mm: float = 1e-3) -> tuple[m3d.Manifold, int]:
+    """The solid without microscopic triangles; unchanged if collapsing them would break the manifold."""
+    v, f = mesh_arrays(solid)
+    v2, f2, removed = collapse_short_edges(v, f, eps_mm)
+    if not removed:
+        return solid, 0
+    out = m3d.Manifold(m3d.Mesh(np.ascontiguousarray(v2), np.ascontiguousarray(f2)))
+    if out.status() != m3d.Error.NoError or abs(out.volume() - solid.volume()) > 1e-6 * abs(solid.volume()):
+        return solid, 0
+    return out, removed

@@ -1,65 +1,67 @@
 """Flight: geodesy, survey planning, guidance and the MAVLink autopilot link (issue 6).
 
-Public API (stable; lazily imported so ``import wi2sar.flight`` stays cheap):
+Public API (stable; lazily imported so ``import wi2sar.flight`` stays cheap). Radians inside, SI units.
 
-Geodesy (``geodesy.py``, pyproj WGS-84)::
+Geodesy (``geodesy.py``, pyproj WGS-84 topocentric)::
 
-    frame = LocalFrame(lat_deg, lon_deg, alt_m=0.0)       # reference: last known position / home
-    n_m, e_m, d_m = frame.to_ned(lat_deg, lon_deg, alt_m)  # arrays broadcast
+    frame = LocalFrame(lat_deg, lon_deg, alt_m=0.0)        # around the LKP / home
+    n_m, e_m, d_m = frame.to_ned(lat_deg, lon_deg, alt_m)   # arrays broadcast; to_enu/from_enu too
     lat_deg, lon_deg, alt_m = frame.from_ned(n_m, e_m, d_m)
-    frame.to_enu(...), frame.from_enu(...)
-    AttitudeBuffer(maxlen).add(time_boot_ms, quat_wxyz) ; .nearest(time_boot_ms) -> (dt_ms, R body->NED)
     lens_to_world(az_rad, el_rad, mount_rotation_deg, R_body_ned) -> (bearing_rad, depression_rad)
+    AttitudeBuffer: add_quaternion(time_boot_ms, wxyz) / add_euler(...); nearest(time_boot_ms) -> (dt_ms, R)
 
-Exploratory search (``coverage.py``, ``detection.py``, ``planner.py``)::
+Exploratory search (``planner.py`` over ``coverage.py`` + ``detection.py``)::
 
-    plan = survey_plan(center_lat_deg, center_lon_deg, width_m=, height_m=, spacing_m=, alt_m=, speed_ms=,
-                       polygon_lonlat=None, range_m=None, scan_periods_s=SCAN_PERIODS_S)  -> SurveyPlan
-    plan.waypoints_ned (N, 3), plan.waypoints_lla (N, 3), plan.legs, plan.length_m, plan.duration_s,
-    plan.detection (per scan mode: probability of detection per pass), plan.summary() -> JSON dict
-    choose_spacing_m(range_m, alt_m); max_speed_ms(range_m, alt_m, spacing_m, scan_period_s, p_min)
+    plan = survey_plan(lat, lon, width_m=, height_m= | polygon_lonlat=[(lon, lat), ...], spacing_m=,
+                       alt_m=, speed_ms=None, range_m=None, sweep_deg=None)          -> SurveyPlan
+    plan.legs_ne_m (L,2,2), plan.waypoints_ne_m (P,2), plan.waypoints_lla (P,3), plan.length_m,
+    plan.duration_s, plan.detection[mode] = {mean, worst, with_neighbours}, plan.summary() -> dict
+    detection.pass_detection_probability(range_m, alt_m, spacing_m, speed_ms, period_s)
+    detection.max_speed_ms(...), choose_spacing_m(range_m, alt_m), range_from_link_budget(...)
+    SCAN_PERIODS_S = {"active": 9, "idle": 36, "power_saving": 165}
 
 Exports (``exports.py``)::
 
-    mission_items(plan) -> list[MissionItem]   (item 0 = home, 1 = takeoff, waypoints, RTL)
-    write_plan(path, plan) -> .plan | .geojson | .kml by suffix ; read_plan(path) -> list[MissionItem]
-    read_polygon(path) -> [(lon_deg, lat_deg), ...] from GeoJSON or KML
+    mission_items(plan) -> [MissionItem]  # 0 home, 1 TAKEOFF, 2 DO_CHANGE_SPEED, waypoints, RTL
+    write_plan(path, plan)  # .plan (QGC) | .geojson | .kml ; read_plan(path) -> [MissionItem] ; read_polygon(path)
 
-Guided search (``guidance.py``; a pure step function over a NamedTuple state)::
+Guided search (``guidance.py``; pure step function over NamedTuples)::
 
-    state = GuidanceState.initial()        # or guidance_init()
-    state, cmd = guidance_step(state, Estimate(bearing_rad, depression_rad, quality, t_s),
-                               VehicleState(t_s, pos_ned_m, vel_ned_ms, alt_agl_m), GuidanceParams())
-    # estimate may be None (no new estimate this tick). cmd: Command(kind, vel_ned_ms, pos_ned_m, yaw_rad, ...)
-    # kind in {"velocity", "hold", "located"}; on "located": cmd.target_ned_m, cmd.uncertainty_m.
-    TargetQueue: several targets, then exploration resumes.
+    st = GuidanceState.initial()
+    st, cmd = guidance_step(st, Estimate(bearing_rad, depression_rad, quality, t_s) | None,
+                            VehicleState(t_s, pos_ned_m, vel_ned_ms), GuidanceParams(...))
+    cmd.kind: "velocity" (send cmd.vel_ned_ms, cmd.yaw_rad) | "hold" (send zeros) |
+              "located" (cmd.target_ned_m, cmd.uncertainty_m) | "lost" (resume exploration)
+    TargetQueue: add(id, t_s), active, done(id, located, **result), exploring
 
-Autopilot link (``link.py``, pymavlink)::
+Autopilot link (``link.py``, pymavlink, MAVLink 2)::
 
-    link = AutopilotLink.connect("tcp:127.0.0.1:5760" | "udpout:..." | "/dev/ttyACM0,57600", timeout_s=30,
-                                 clock=None, pump=None, log=None)
-    link.request_streams(rates_hz) ; link.wait_ready(timeout_s) -> Readiness(ok, reasons)
-    link.set_mode("GUIDED") ; link.arm() ; link.takeoff(alt_m) ; link.wait_altitude(alt_m, timeout_s)
-    link.send_position(lat, lon, rel_alt_m) ; link.send_velocity_ned(vn, ve, vd, yaw_rad=None)
-    link.upload_mission(items, timeout_s) ; link.rtl() ; link.land() ; link.wait_landed(timeout_s)
-    link.poll() -> drains telemetry into link.telemetry (Telemetry: position, attitude by time_boot_ms, ...)
-    link.statustext(text) ; link.report_target(lat, lon, uncertainty_m, index)
+    link = AutopilotLink.connect(conn, timeout_s, clock=None, pump=None, log=TelemetryLog(path), limits=SafetyLimits())
+    link.request_streams(); link.wait_ready(timeout_s) (-> Readiness, LinkError with reasons)
+    link.set_mode("GUIDED"|"AUTO"|...); link.arm(); link.takeoff(alt_m); link.wait_altitude(alt_m, timeout_s)
+    link.send_velocity_ned(vn, ve, vd, yaw_rad=None)  # re-send >= 1 Hz; False if refused/suppressed
+    link.send_position(lat, lon, rel_alt_m) / send_position_ned(pos)
+    link.upload_mission(items[, mission_type]); link.download_mission(); link.set_current_item(seq)
+    link.rtl(); link.land(); link.wait_landed(timeout_s)
+    link.poll()  # drain telemetry, companion heartbeat, safety; call every loop tick
+    link.telemetry (Telemetry), link.position_ned(), link.frame (LocalFrame at home)
+    link.boot_ms_at(t_s) -> time_boot_ms; link.attitude_at(time_boot_ms); link.to_world(az, el, time_boot_ms, mount)
+    link.may_command, link.safety_action ("ok"|"stop"|"rtl"|"override"), link.engage()
+    link.statustext(text); link.report_target(lat, lon, uncertainty_m, index, all_targets, marker="rally")
+    Interrupt exploration: set_mode("GUIDED") (stops at the stopping point); resume: set_current_item(seq),
+    set_mode("AUTO").
 
-Safety (``safety.py``)::
-
-    SafetyLimits(...) ; check_setpoint(limits, frame, lat, lon, alt) -> None or raises SetpointRefused
-    SafetyMonitor.update(telemetry, now_s) -> SafetyStatus(action in {"ok", "stop", "rtl", "override"}, reason)
+Safety (``safety.py``): SafetyLimits, check_setpoint (raises SetpointRefused), SafetyMonitor.
 
 Simulated vehicle (``wi2sar/sim/vehicle.py``, ``wi2sar/sim/mavlink_server.py``)::
 
-    vehicle = SimVehicle(home_lat_deg, home_lon_deg, home_alt_m, VehicleParams(...)); vehicle.step(dt_s)
-    server = VehicleServer(vehicle, "tcp:127.0.0.1:0", speedup=50.0).start()   # thread, or
-    server = VehicleServer(vehicle, "tcp:127.0.0.1:0", speedup=None)           # lock-step: server.advance(dt_s)
-    server.conn_str -> "tcp:127.0.0.1:PORT"; vehicle.truth() -> VehicleTruth
+    vehicle = SimVehicle(home_lat_deg, home_lon_deg, home_alt_m, VehicleParams(...)); vehicle.truth() -> VehicleTruth
+    server = VehicleServer(vehicle, "tcp:127.0.0.1:0" | "udp:127.0.0.1:0", speedup=50.0).start()  # thread
+    server = VehicleServer(vehicle, "tcp:127.0.0.1:0", speedup=None)  # lock-step: server.advance(dt_s)
+    AutopilotLink.connect(server.conn_str, 10, clock=server.clock, pump=server.pump (lock-step only))
+    faults: server.drop_link(s), vehicle.pilot_set_mode(m), vehicle.battery_pct_override = pct
 
-Flying a survey (``fly.py``)::
-
-    fly_survey(link, items, timeout_s, log=None) -> dict(flown_m, duration_s, max_cross_track_m, ...)
+Flying a survey (``fly.py``): fly_survey(link, items, timeout_s) -> {flown_m, duration_s, max_cross_track_m, ...}
 """
 
 from __future__ import annotations
@@ -76,8 +78,10 @@ _EXPORTS: dict[str, str] = {
     "choose_spacing_m": "detection",
     "max_speed_ms": "detection",
     "SCAN_PERIODS_S": "detection",
+    "range_from_link_budget": "detection",
+    "guidance_init": "guidance",
     "pass_detection_probability": "detection",
-    "MissionItem": "exports",
+    "MissionItem": "mission_item",
     "mission_items": "exports",
     "write_plan": "exports",
     "read_plan": "exports",

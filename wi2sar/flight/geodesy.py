@@ -44,16 +44,16 @@ class LocalFrame:
     # ENU --------------------------------------------------------------------------------------------
     def to_enu(self, lat_deg, lon_deg, alt_m):
         """Geodetic (deg, deg, m) -> local (east_m, north_m, up_m)."""
-        e, n, u = self._fwd.transform(np.asarray(lat_deg, float), np.asarray(lon_deg, float),
-                                      np.asarray(alt_m, float))
+        e, n, u = self._fwd.transform(*np.broadcast_arrays(np.asarray(lat_deg, float), np.asarray(lon_deg, float),
+                                                           np.asarray(alt_m, float)))
         return _out(e), _out(n), _out(u)
 
     def from_enu(self, east_m, north_m, up_m):
         """Local (east_m, north_m, up_m) -> geodetic (lat_deg, lon_deg, alt_m)."""
         from pyproj.enums import TransformDirection
 
-        lat, lon, alt = self._fwd.transform(np.asarray(east_m, float), np.asarray(north_m, float),
-                                            np.asarray(up_m, float), direction=TransformDirection.INVERSE)
+        x, y, z = np.broadcast_arrays(np.asarray(east_m, float), np.asarray(north_m, float), np.asarray(up_m, float))
+        lat, lon, alt = self._fwd.transform(x, y, z, direction=TransformDirection.INVERSE)
         return _out(lat), _out(lon), _out(alt)
 
     # NED --------------------------------------------------------------------------------------------
@@ -99,37 +99,45 @@ class AttitudeBuffer:
     def __init__(self, maxlen: int = 512):
         self.maxlen = maxlen
         self._t: deque[int] = deque()
-        self._r: deque[np.ndarray] = deque()
+        self._r: deque[tuple] = deque()  # ('q', wxyz) or ('e', (roll, pitch, yaw)); rotation on demand
 
     def __len__(self) -> int:
         return len(self._t)
 
     def add_quaternion(self, time_boot_ms: int, q_wxyz) -> None:
-        self._add(int(time_boot_ms), np.asarray(frames.rotation_from_quaternion(np.asarray(q_wxyz, float))))
+        self._add(int(time_boot_ms), ("q", tuple(float(x) for x in q_wxyz)))
 
     def add_euler(self, time_boot_ms: int, roll_rad: float, pitch_rad: float, yaw_rad: float) -> None:
-        self._add(int(time_boot_ms), np.asarray(frames.rotation_from_euler(roll_rad, pitch_rad, yaw_rad)))
+        self._add(int(time_boot_ms), ("e", (float(roll_rad), float(pitch_rad), float(yaw_rad))))
 
-    def _add(self, t: int, rot: np.ndarray) -> None:
+    def _add(self, t: int, sample: tuple) -> None:
         if self._t and t < self._t[-1] - 10_000:
             self._t.clear()
             self._r.clear()
         if not self._t or t >= self._t[-1]:
             if self._t and t == self._t[-1]:
-                self._r[-1] = rot  # ATTITUDE and ATTITUDE_QUATERNION of the same instant: keep the latest
+                if sample[0] == "q" or self._r[-1][0] == "e":  # same instant: prefer the quaternion
+                    self._r[-1] = sample
                 return
             self._t.append(t)
-            self._r.append(rot)
+            self._r.append(sample)
         else:
             i = bisect.bisect_left(self._t, t)
             self._t.insert(i, t)
-            self._r.insert(i, rot)
+            self._r.insert(i, sample)
         while len(self._t) > self.maxlen:
             self._t.popleft()
             self._r.popleft()
 
+    @staticmethod
+    def _rotation(sample: tuple) -> np.ndarray:
+        kind, v = sample
+        if kind == "q":
+            return np.asarray(frames.rotation_from_quaternion(np.asarray(v, float)))
+        return np.asarray(frames.rotation_from_euler(*v))
+
     def nearest(self, time_boot_ms: int) -> tuple[int, np.ndarray] | None:
-        """(|dt| in ms, body->NED rotation) of the sample nearest in time, or None when empty."""
+        """(|dt| in ms, body->NED rotation (3, 3)) of the sample nearest in time, or None when empty."""
         if not self._t:
             return None
         t = int(time_boot_ms)
@@ -139,5 +147,5 @@ class AttitudeBuffer:
             if 0 <= j < len(self._t):
                 dt = abs(self._t[j] - t)
                 if best is None or dt < best[0]:
-                    best = (dt, self._r[j])
-        return best
+                    best = (dt, j)
+        return best[0], self._rotation(self._r[best[1]])

@@ -27,7 +27,7 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
-from wi2sar.flight.geodesy import AttitudeBuffer, LocalFrame  # noqa: E402
+from wi2sar.flight.geodesy import AttitudeBuffer, LocalFrame, lens_to_world  # noqa: E402
 from wi2sar.flight.mission_item import MISSION_TYPE_MISSION, MISSION_TYPE_RALLY, MissionItem  # noqa: E402
 from wi2sar.flight.safety import SafetyLimits, SafetyMonitor, SetpointRefused, check_setpoint  # noqa: E402
 from wi2sar.flight.telemetry_log import TelemetryLog  # noqa: E402
@@ -43,9 +43,9 @@ LOGGED_TYPES = {"HEARTBEAT", "GLOBAL_POSITION_INT", "ATTITUDE", "ATTITUDE_QUATER
                 "EKF_STATUS_REPORT", "HOME_POSITION", "EXTENDED_SYS_STATE", "BATTERY_STATUS"}
 
 DEFAULT_RATES_HZ: dict[str, float] = {
-    "GLOBAL_POSITION_INT": 10.0, "ATTITUDE": 20.0, "ATTITUDE_QUATERNION": 20.0, "SYS_STATUS": 2.0,
-    "GPS_RAW_INT": 2.0, "EKF_STATUS_REPORT": 2.0, "EXTENDED_SYS_STATE": 2.0, "HOME_POSITION": 0.5,
-    "BATTERY_STATUS": 1.0, "MISSION_CURRENT": 2.0,
+    "GLOBAL_POSITION_INT": 5.0, "ATTITUDE_QUATERNION": 10.0, "ATTITUDE": 1.0, "SYS_STATUS": 1.0,
+    "GPS_RAW_INT": 1.0, "EKF_STATUS_REPORT": 1.0, "EXTENDED_SYS_STATE": 1.0, "HOME_POSITION": 0.5,
+    "BATTERY_STATUS": 0.5, "MISSION_CURRENT": 1.0,
 }
 
 
@@ -117,7 +117,11 @@ class AutopilotLink:
         self.safety_reason = ""
         self.counters: dict[str, int] = {"sent_setpoints": 0, "refused_setpoints": 0, "suppressed_setpoints": 0,
                                          "bad_messages": 0}
-        self._inbox: list[Any] = []
+        self._stream: tuple[tuple[float, float, float], float | None, float] | None = None  # (v, yaw, until)
+        self._stream_next_s = -1e9
+        self.stream_resend_s = 0.5
+        self._boot_off_ms: float | None = None
+        self._last_boot_ms = 0
 
     # ------------------------------------------------------------------ connect
     @classmethod
@@ -185,7 +189,34 @@ class AutopilotLink:
             if self._accept(msg):
                 out.append(msg)
         self._run_safety()
+        self._keep_streaming(now)
         return out
+
+    def _keep_streaming(self, now: float) -> None:
+        if self._stream is None or now < self._stream_next_s:
+            return
+        vel, yaw, until = self._stream
+        if now > until or not self.may_command:
+            self._stream = None
+            self.log.write("stream_end", now, why="expired" if now > until else self.safety_action)
+            return
+        self._stream_next_s = now + self.stream_resend_s
+        if not self.send_velocity_ned(*vel, yaw_rad=yaw):
+            self._stream = None
+
+    def stream_velocity(self, vn_ms: float, ve_ms: float, vd_ms: float, yaw_rad: float | None = None,
+                        hold_s: float = 2.0) -> bool:
+        """Send a velocity setpoint now and keep re-sending it from :meth:`poll` every ``stream_resend_s``
+        (inside ArduPilot's ~3 s GUID_TIMEOUT) for ``hold_s``; call again to renew. If the caller stops
+        renewing (a stuck loop), the stream ends and the vehicle stops by itself."""
+        ok = self.send_velocity_ned(vn_ms, ve_ms, vd_ms, yaw_rad)
+        now = self.clock()
+        self._stream = ((float(vn_ms), float(ve_ms), float(vd_ms)), yaw_rad, now + hold_s) if ok else None
+        self._stream_next_s = now + self.stream_resend_s
+        return ok
+
+    def stop_stream(self) -> None:
+        self._stream = None
 
     def _accept(self, msg) -> bool:
         """Update telemetry from one message of our autopilot; False for other systems' messages."""
@@ -218,9 +249,11 @@ class AutopilotLink:
             tel.position_rx_s = now
         elif t == "ATTITUDE_QUATERNION":
             tel.attitude.add_quaternion(msg.time_boot_ms, [msg.q1, msg.q2, msg.q3, msg.q4])
+            self._boot_offset(msg.time_boot_ms, now)
         elif t == "ATTITUDE":
             tel.roll_rad, tel.pitch_rad, tel.yaw_rad = msg.roll, msg.pitch, msg.yaw
             tel.attitude.add_euler(msg.time_boot_ms, msg.roll, msg.pitch, msg.yaw)
+            self._boot_offset(msg.time_boot_ms, now)
         elif t == "GPS_RAW_INT":
             tel.gps_fix = msg.fix_type
         elif t == "EKF_STATUS_REPORT":
@@ -256,6 +289,36 @@ class AutopilotLink:
             d.pop("mavpackettype", None)
             self.log.write("rx", now, msg=t, **d)
         return True
+
+    def _boot_offset(self, time_boot_ms: int, now_s: float) -> None:
+        # time_boot_ms - clock, smallest-latency sample (the largest offset) over the recent past
+        off = time_boot_ms - now_s * 1000.0
+        prev = self._boot_off_ms
+        if prev is None or off > prev or time_boot_ms < self._last_boot_ms - 10_000:  # better sample, or reboot
+            self._boot_off_ms = off
+        else:
+            self._boot_off_ms = prev - 0.001 * (prev - off)  # drift slowly toward new samples (clock skew)
+        self._last_boot_ms = time_boot_ms
+
+    def boot_ms_at(self, t_s: float) -> int | None:
+        """The autopilot's time_boot_ms at link-clock time t_s (e.g. a packet's capture time), or None."""
+        return None if self._boot_off_ms is None else int(round(t_s * 1000.0 + self._boot_off_ms))
+
+    def attitude_at(self, time_boot_ms: int, max_dt_ms: int = 200) -> np.ndarray | None:
+        """Body->NED rotation (3, 3) nearest in time_boot_ms, or None when none is within max_dt_ms."""
+        near = self.telemetry.attitude.nearest(time_boot_ms)
+        if near is None or near[0] > max_dt_ms:
+            return None
+        return near[1]
+
+    def to_world(self, az_rad: float, el_rad: float, time_boot_ms: int,
+                 mount_rotation_deg=(0.0, 0.0, 0.0), max_dt_ms: int = 200) -> tuple[float, float] | None:
+        """Lens (az, el) -> world (bearing, depression), radians, with the attitude paired by time_boot_ms."""
+        R = self.attitude_at(time_boot_ms, max_dt_ms)
+        if R is None:
+            return None
+        b, el = lens_to_world(az_rad, el_rad, mount_rotation_deg, R)
+        return float(b), float(el)
 
     def _say(self, text: str) -> None:
         if self.verbose:
@@ -608,7 +671,7 @@ class AutopilotLink:
             self.master.mav.statustext_send(severity, c, msg_id, i)
         self.log.write("statustext", self.clock(), text=text, severity=severity)
 
-    def report_target(self, index: int, lat_deg: float, lon_deg: float, uncertainty_m: float,
+    def report_target(self, lat_deg: float, lon_deg: float, uncertainty_m: float, index: int = 1,
                       all_targets: Sequence[tuple[float, float]] = (), marker: str = "rally") -> None:
         """Tell the GCS: STATUSTEXT with the position and uncertainty, NAMED_VALUE_FLOATs, and a map marker.
 

@@ -40,11 +40,16 @@ class TelemetryLog:
         self.records: list[dict] = []
 
     def write(self, kind: str, t_s: float | None = None, **fields: Any) -> None:
-        rec = {"t_s": t_s, "wall_s": round(time.time(), 3), "kind": kind, **_clean(fields)}
-        if self.keep:
-            self.records.append(rec)
+        rec = {"t_s": t_s, "wall_s": round(time.time(), 3), "kind": kind, **fields}
         if self._fh is not None:
-            self._fh.write(json.dumps(rec, separators=(",", ":")) + "\n")
+            try:
+                line = json.dumps(rec, separators=(",", ":"), allow_nan=False)
+            except (TypeError, ValueError):  # numpy values, bytes, NaN: the slow path
+                rec = _clean(rec)
+                line = json.dumps(rec, separators=(",", ":"), default=str)
+            self._fh.write(line + "\n")
+        if self.keep:
+            self.records.append(_clean(rec))
 
     def close(self) -> None:
         if self._fh is not None:

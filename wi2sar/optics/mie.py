@@ -20,6 +20,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from wi2sar.optics.params import OpticsParams, eps_complex, eps_skin
 
@@ -167,8 +168,10 @@ def total_field(coef: MieCoefficients, r_m, unit_dirs):
     sin_p = jnp.where(ok, y / jnp.sqrt(s2_safe), 0.0)
     cos_t = z
     pi_n, tau_n = angular_functions(cos_t, n_max)
-    ns = jnp.arange(1, n_max + 1)
-    en = (1j ** ns) * (2 * ns + 1) / (ns * (ns + 1))
+    ns = jnp.arange(1, n_max + 1, dtype=x.dtype)
+    i_pow_n = np.array([1, 1j, -1, -1j] * (n_max // 4 + 2))[1:n_max + 1]  # i^n, n = 1..n_max
+    en = jnp.asarray(i_pow_n, dtype=xi.dtype)
+    en = en * (2 * ns + 1) / (ns * (ns + 1))
     a, b = coef.a, coef.b
     e_th = cos_p * jnp.sum(en * (1j * a * tau_n * dxi / rho - b * pi_n * xi / rho), -1)
     e_ph = sin_p * jnp.sum(en * (-1j * a * pi_n * dxi / rho + b * tau_n * xi / rho), -1)

@@ -63,9 +63,12 @@ def params_from_spec(spec, profile: str = "spec", freq_hz: float | None = None,
 
 
 def as_arrays(p: OpticsParams, dtype=None) -> OpticsParams:
-    """All leaves as jnp scalars of one float dtype (default: jax's default float)."""
-    return OpticsParams(*(jnp.asarray(v, dtype=dtype if dtype is not None else jnp.result_type(float))
-                          for v in p))
+    """All leaves as jnp scalars of one float dtype: ``dtype``, else that of the leaves that are already
+    arrays (so float32 params stay float32), else jax's default float."""
+    if dtype is None:
+        typed = [v.dtype for v in p if hasattr(v, "dtype") and jnp.issubdtype(v.dtype, jnp.floating)]
+        dtype = jnp.result_type(*typed) if typed else jnp.result_type(float)
+    return OpticsParams(*(jnp.asarray(v, dtype=dtype) for v in p))
 
 
 def eps_real(p: OpticsParams, r_over_R):

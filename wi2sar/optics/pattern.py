@@ -71,8 +71,8 @@ def gain_db(p: OpticsParams, theta, phi, cfg: PatternConfig):
     t1 = xhat - jnp.sum(xhat * centre, -1, keepdims=True) * centre  # long side: projected polarisation
     t1 = t1 / jnp.linalg.norm(t1, axis=-1, keepdims=True)
     t2 = jnp.cross(centre, t1)
-    s_len = ((jnp.arange(cfg.n_len) + 0.5) / cfg.n_len - 0.5) * p.element_length_m / r_p
-    s_wid = ((jnp.arange(cfg.n_wid) + 0.5) / cfg.n_wid - 0.5) * p.element_width_m / r_p
+    s_len = ((jnp.arange(cfg.n_len, dtype=centre.dtype) + 0.5) / cfg.n_len - 0.5) * p.element_length_m / r_p
+    s_wid = ((jnp.arange(cfg.n_wid, dtype=centre.dtype) + 0.5) / cfg.n_wid - 0.5) * p.element_width_m / r_p
     offs = (s_len[:, None, None] * t1[..., None, None, :] + s_wid[None, :, None] * t2[..., None, None, :])
     dirs = centre[..., None, None, :] + offs  # (..., L, W, 3)
     dirs = dirs / jnp.linalg.norm(dirs, axis=-1, keepdims=True)
@@ -123,12 +123,15 @@ def hpbw_rad(theta, g_db):
     return jnp.where(found, 2.0 * cross, 2.0 * theta[-1])
 
 
+_cuts_jit = jax.jit(cuts_db, static_argnums=2)
+
+
 def summary(p: OpticsParams, cfg: PatternConfig, step_deg: float = 1.0) -> dict:
     """Focal gain, E/H HPBW (degrees at the edge) and the 0..180 deg cuts of a lens (numbers, not arrays)."""
     import numpy as np
 
     theta = jnp.deg2rad(jnp.arange(0.0, 180.0 + 1e-9, step_deg))
-    g = jax.jit(cuts_db, static_argnums=2)(as_arrays(p), theta, cfg)
+    g = _cuts_jit(as_arrays(p), theta, cfg)
     axi = 10.0 * jnp.log10(0.5 * (10 ** (g[0] / 10) + 10 ** (g[1] / 10)))
     return {
         "focal_gain_db": float(axi[0]),

@@ -24,9 +24,13 @@ Public API (import the submodules; nothing heavy is imported here):
 - ``targets.TargetRegistry``: networks, ``prove(mac, ssid, method, t_s)``, ``heard(mac, t_s)``,
   ``is_target(mac)``, ``proven`` (set of 6-byte MACs, usable as the aggregator's ``accept``).
 - ``records.PcapngRing`` (pcapng ring of target frames), ``records.SnapshotLog`` (append-only JSONL).
-- ``capture.replay(files, nic_map, speed=None)`` / ``capture.LiveCapture(nic_map)``: yield
-  ``(nic_id, t_s, Frame | MalformedFrame)`` events through the same parser.
-- ``hostapd``: ``render_config``, ``write_configs``, ``Supervisor``, ``CtrlClient``, ``parse_event``.
+- ``capture.replay(sources, iface_to_nic=None, speed=None)`` (sources from ``capture.parse_sources(["NIC=f.pcapng",
+  "f2.pcapng"])``; None = max speed, 1.0 = recorded) and ``capture.LiveCapture({monitor_if: nic_id}).events()``
+  yield ``CaptureEvent(nic_id, t_s, frame | None, error | None, index, source, data)`` through the same parser.
+- ``hostapd``: ``ApSpec``, ``render_config``, ``write_configs``, ``check_config`` (Debian hostapd's own parse),
+  ``Supervisor`` (start/poll-restart/stop, ``dry_run``), ``CtrlClient`` (PING, ATTACH, events), ``EventWatcher``,
+  ``parse_event``.
+- ``onboard.load_onboard(path) -> Onboard`` (``runtime/onboard.toml``: radio, networks, nic_map, lens, records, limits).
 - ``radiocheck``: ``parse_iw_list``, ``parse_iw_reg``, ``ap_problems(phys, channel)``.
 - ``secrets``: ``read_passphrase(path) -> Secret``, ``write_private(path, text)``, ``wipe(paths)``.
 """

@@ -9,7 +9,6 @@ never allocate state, pending keys are capped at ``max_pending`` and remembered 
 
 from __future__ import annotations
 
-from collections import OrderedDict
 from collections.abc import Callable, Container
 from typing import NamedTuple
 
@@ -66,9 +65,11 @@ class SnapshotAggregator:
         else:
             self._accept = accept.__contains__
         self.max_pending, self.max_done, self.done_window_s = max_pending, max_done, done_window_s
-        self._pending: OrderedDict[tuple[bytes, int], list] = OrderedDict()  # key -> [t0, rss, bits, freq]
-        self._done: OrderedDict[tuple[bytes, int], float] = OrderedDict()
+        self._pending: dict[tuple[bytes, int], list] = {}  # key -> [t0, rss, nic bits, freq]; insertion order
+        self._done: dict[tuple[bytes, int], float] = {}  # emitted keys -> t0 (late copies are dropped)
         self.now = float("-inf")
+        self._next_check = float("-inf")
+        self._check_every = self.timeout_s / 4
         self.counters = dict.fromkeys(COUNTERS, 0)
         self.nic_frames = dict.fromkeys(self.nic_ids, 0)
 
@@ -77,17 +78,28 @@ class SnapshotAggregator:
         return len(self._pending)
 
     def push(self, nic_id: str, t_s: float, frame: Frame) -> list[Snapshot]:
-        """Add one frame heard by NIC ``nic_id`` at ``t_s``; returns the snapshots it completes or times out."""
+        """Add one frame heard by NIC ``nic_id`` at ``t_s``; returns the snapshots it completes or times out.
+
+        Timed-out keys are checked every timeout/4 of stream time, so a partial snapshot leaves at most
+        1.25 x timeout after its first frame.
+        """
         c = self.counters
         c["frames"] += 1
         if t_s > self.now:
             self.now = t_s
-        out = self._expire(self.now) if self._pending else []
+            if t_s >= self._next_check:
+                self._next_check = t_s + self._check_every
+                out = self._expire(t_s)
+            else:
+                out = []
+        else:
+            out = []
         ta = frame.ta
         if ta is None:
             c["no_ta"] += 1
             return out
-        if frame.seq is None:
+        seq = frame.seq
+        if seq is None:
             c["no_seq"] += 1
             return out
         if frame.bad_fcs:
@@ -96,7 +108,8 @@ class SnapshotAggregator:
         if ta in self.own:
             c["echo"] += 1
             return out
-        if not frame.chains:
+        chains = frame.chains
+        if not chains:
             c["no_signal"] += 1
             return out
         acc = self._accept
@@ -107,40 +120,40 @@ class SnapshotAggregator:
         if bit is None:
             c["unknown_nic"] += 1
             return out
-        key = (ta, frame.seq)
-        e = self._pending.get(key)
+        key = (ta, seq)
+        pend = self._pending
+        e = pend.get(key)
         if e is None:
             if key in self._done:
                 c["late"] += 1
                 return out
-            e = [t_s, [NAN] * self.n, 0, frame.freq_mhz]
-            self._pending[key] = e
-            if len(self._pending) > self.max_pending:
-                k0, e0 = self._pending.popitem(last=False)
+            e = pend[key] = [t_s, [NAN] * self.n, 0, frame.freq_mhz]
+            if len(pend) > self.max_pending:
+                k0 = next(iter(pend))
                 c["evicted"] += 1
-                out.append(self._emit(k0, e0))
+                out.append(self._emit(k0, pend.pop(k0)))
         elif e[2] & bit:
             c["retry"] += 1
             return out
         c["accepted"] += 1
         self.nic_frames[nic_id] += 1
-        e[2] |= bit
+        bits = e[2] = e[2] | bit
         rss, pos = e[1], self._pos[nic_id]
-        for ant, dbm in frame.chains:
+        for ant, dbm in chains:
             p = pos.get(ant)
             if p is not None and rss[p] != rss[p]:
                 rss[p] = float(dbm)
-        if e[2] == self._all:
-            del self._pending[key]
+        if bits == self._all:
+            del pend[key]
             out.append(self._emit(key, e))
         return out
 
     def flush(self, t_s: float | None = None) -> list[Snapshot]:
         """Emit what has timed out by ``t_s`` (everything pending when t_s is None, e.g. at end of replay)."""
         if t_s is None:
-            out = [self._emit(k, e) for k, e in self._pending.items()]
+            items = list(self._pending.items())
             self._pending.clear()
-            return out
+            return [self._emit(k, e) for k, e in items]
         if t_s > self.now:
             self.now = t_s
         return self._expire(self.now)
@@ -151,11 +164,17 @@ class SnapshotAggregator:
         p = self._pending
         while p:
             k = next(iter(p))
-            e = p[k]
-            if e[0] > limit:
+            if p[k][0] > limit:
                 break
-            del p[k]
-            out.append(self._emit(k, e))
+            out.append(self._emit(k, p.pop(k)))
+        d = self._done
+        if d:
+            lim = now - self.done_window_s
+            while d:
+                k = next(iter(d))
+                if d[k] >= lim and len(d) <= self.max_done:
+                    break
+                del d[k]
         return out
 
     def _emit(self, key, e) -> Snapshot:
@@ -165,9 +184,7 @@ class SnapshotAggregator:
         c["complete" if complete else "timed_out"] += 1
         d = self._done
         d[key] = e[0]
-        d.move_to_end(key)
-        lim = e[0] - self.done_window_s
-        while d and (len(d) > self.max_done or next(iter(d.values())) < lim):
-            d.popitem(last=False)
+        if len(d) > self.max_done:
+            del d[next(iter(d))]
         rss = np.array(e[1])
-        return Snapshot(key[0], key[1], e[0], rss, ~np.isnan(rss), complete, e[2].bit_count(), e[3])
+        return Snapshot(key[0], key[1], e[0], rss, rss == rss, complete, e[2].bit_count(), e[3])

@@ -68,7 +68,8 @@ def _event(nic: str | None, rec: Record, k: int, source: str) -> CaptureEvent:
 
 
 def replay(sources: list[Source], iface_to_nic: dict[str, str] | None = None, speed: float | None = None,
-           sleep: Callable[[float], None] = time.sleep) -> Iterator[CaptureEvent]:
+           sleep: Callable[[float], None] = time.sleep,
+           clock: Callable[[], float] = time.monotonic) -> Iterator[CaptureEvent]:
     """Merge the files' frames in time order. speed None: as fast as possible; 1.0: recorded speed."""
     m = iface_to_nic or {}
     streams = [_events(s, m) for s in sources]
@@ -77,8 +78,8 @@ def replay(sources: list[Source], iface_to_nic: dict[str, str] | None = None, sp
     for ev in merged:
         if speed:
             if t_first is None:
-                t_first, wall0 = ev.t_s, time.monotonic()
-            lag = (ev.t_s - t_first) / speed - (time.monotonic() - wall0)
+                t_first, wall0 = ev.t_s, clock()
+            lag = (ev.t_s - t_first) / speed - (clock() - wall0)
             if lag > 0:
                 sleep(lag)
         yield ev

@@ -354,3 +354,52 @@ class CtrlClient:
 
     def __exit__(self, *exc):
         self.close()
+
+
+class EventWatcher:
+    """ATTACHed control-interface clients for several APs (``<ctrl_dir>/<interface>``), connected lazily
+    (hostapd creates the sockets only once it runs); ``poll()`` returns (interface, Event) pairs."""
+
+    def __init__(self, ctrl_dir: str | Path, interfaces: list[str]):
+        self.ctrl_dir = Path(ctrl_dir)
+        self.interfaces = list(interfaces)
+        self.clients: dict[str, CtrlClient] = {}
+
+    def _connect(self) -> None:
+        for i in self.interfaces:
+            if i in self.clients or not (self.ctrl_dir / i).exists():
+                continue
+            try:
+                c = CtrlClient(self.ctrl_dir / i)
+                c.attach()
+                self.clients[i] = c
+            except (UserError, OSError) as exc:
+                log.debug("ctrl %s not ready: %s", i, exc)
+
+    def poll(self, timeout_s: float = 0.2) -> list[tuple[str, Event]]:
+        self._connect()
+        out = []
+        for i, c in list(self.clients.items()):
+            try:
+                out += [(i, ev) for ev in c.events(timeout_s / max(len(self.clients), 1))]
+            except OSError:  # hostapd went away: reconnect on a later poll
+                c.close()
+                del self.clients[i]
+        return out
+
+    def close(self) -> None:
+        for c in self.clients.values():
+            c.close()
+        self.clients.clear()
+
+
+def config_interface(path: str | Path) -> tuple[str | None, str | None]:
+    """(interface, ctrl_interface) named in a hostapd config."""
+    iface = ctrl = None
+    for ln in Path(path).read_text().splitlines():
+        k, _, v = ln.partition("=")
+        if k.strip() == "interface":
+            iface = v.strip()
+        elif k.strip() == "ctrl_interface":
+            ctrl = v.strip()
+    return iface, ctrl

@@ -1,7 +1,7 @@
 """pcap and pcapng reading (every record with its link type) and writing.
 
-Hand-written (stdlib struct) because it sits on the 250k frames/s replay path and must survive truncated
-files; scapy's readers are ~50x slower and dpkt has no pcapng interface/link-type tracking per block.
+Hand-written (stdlib struct) because it sits on the 250k frames/s replay path, must keep every pcapng
+block's interface name and link type (one interface per NIC), and must survive truncated files.
 """
 
 from __future__ import annotations
@@ -64,29 +64,38 @@ def _pcap(data: bytes, endian: str, tick: float) -> Iterator[Record]:
     linktype = struct.unpack_from(endian + "I", data, 20)[0] & 0x0FFFFFFF
     rec = struct.Struct(endian + "IIII")
     off, n = 24, len(data)
+    new = tuple.__new__
     while off + 16 <= n:
         sec, frac, incl, _orig = rec.unpack_from(data, off)
         off += 16
         if off + incl > n:
             return
-        yield Record(sec + frac * tick, data[off:off + incl], linktype, "0")
+        yield new(Record, (sec + frac * tick, data[off:off + incl], linktype, "0"))
         off += incl
 
 
 def _pcapng(data: bytes) -> Iterator[Record]:
     off, n = 0, len(data)
-    endian = "<"
+    hdr = struct.Struct("<II")
+    epb = struct.Struct("<IIIII")
     ifaces: list[tuple[int, float, str]] = []  # (linktype, tick, name)
+    new = tuple.__new__
     while off + 12 <= n:
         if data[off:off + 4] == _PCAPNG_SHB:
-            bom = data[off + 8:off + 12]
-            endian = "<" if bom == b"\x4d\x3c\x2b\x1a" else ">"
+            endian = "<" if data[off + 8:off + 12] == b"\x4d\x3c\x2b\x1a" else ">"
+            hdr, epb = struct.Struct(endian + "II"), struct.Struct(endian + "IIIII")
             ifaces = []
-        btype, blen = struct.unpack_from(endian + "II", data, off)
+        btype, blen = hdr.unpack_from(data, off)
         if blen < 12 or blen % 4 or off + blen > n:
             return
-        body = off + 8
-        if btype == 1:  # IDB
+        if btype == 6:  # EPB
+            _, iid, hi, lo, cap = epb.unpack_from(data, off + 4)
+            if iid < len(ifaces) and 28 + cap <= blen:
+                lt, tick, name = ifaces[iid]
+                yield new(Record, (((hi << 32) | lo) * tick, data[off + 28:off + 28 + cap], lt, name))
+        elif btype == 1:  # IDB
+            endian = hdr.format[0] if isinstance(hdr.format, str) else "<"
+            body = off + 8
             lt = struct.unpack_from(endian + "H", data, body)[0]
             tick, name = 1e-6, str(len(ifaces))
             for code, val in _options(data, body + 8, off + blen - 4, endian):
@@ -96,21 +105,18 @@ def _pcapng(data: bytes) -> Iterator[Record]:
                 elif code == 2:
                     name = val.rstrip(b"\0").decode("utf-8", "replace")
             ifaces.append((lt, tick, name))
-        elif btype == 6:  # EPB
-            iid, hi, lo, cap = struct.unpack_from(endian + "IIII", data, body)
-            if iid < len(ifaces) and body + 20 + cap <= off + blen:
-                lt, tick, name = ifaces[iid]
-                yield Record(((hi << 32) | lo) * tick, data[body + 20:body + 20 + cap], lt, name)
         elif btype == 3 and ifaces:  # SPB
-            orig = struct.unpack_from(endian + "I", data, body)[0]
+            endian = hdr.format[0]
+            orig = struct.unpack_from(endian + "I", data, off + 8)[0]
             cap = min(orig, blen - 16)
             lt, _tick, name = ifaces[0]
-            yield Record(0.0, data[body + 4:body + 4 + cap], lt, name)
+            yield Record(0.0, data[off + 12:off + 12 + cap], lt, name)
         elif btype == 2:  # obsolete packet block
-            iid, _drops, hi, lo, cap = struct.unpack_from(endian + "HHIII", data, body)
-            if iid < len(ifaces):
+            endian = hdr.format[0]
+            iid, _drops, hi, lo, cap = struct.unpack_from(endian + "HHIII", data, off + 8)
+            if iid < len(ifaces) and 28 + cap <= blen:
                 lt, tick, name = ifaces[iid]
-                yield Record(((hi << 32) | lo) * tick, data[body + 20:body + 20 + cap], lt, name)
+                yield Record(((hi << 32) | lo) * tick, data[off + 28:off + 28 + cap], lt, name)
         off += blen
 
 

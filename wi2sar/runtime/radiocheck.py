@@ -47,7 +47,8 @@ def parse_iw_list(text: str) -> dict[str, Phy]:
         elif section == "frequencies":
             fm = _FREQ.match(line)
             if fm:
-                flags = {f.strip().lower() for f in re.findall(r"\(([^)]*)\)", fm.group(3)) if "dbm" not in f.lower()}
+                flags = {f.strip().lower() for grp in re.findall(r"\(([^)]*)\)", fm.group(3)) for f in grp.split(",")
+                         if "dbm" not in f.lower()}
                 cur.channels[int(fm.group(2))] = (int(float(fm.group(1))), flags)
     return phys
 

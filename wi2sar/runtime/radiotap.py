@@ -15,7 +15,7 @@ import struct
 from typing import NamedTuple
 
 from wi2sar.runtime.frame import Frame, MalformedFrame
-from wi2sar.runtime.ieee80211 import parse_mpdu
+from wi2sar.runtime.ieee80211 import SNAP_EAPOL, parse_mpdu
 
 __all__ = ["Frame", "MalformedFrame", "parse_frame", "parse_header", "encode_header", "RadioInfo"]
 
@@ -47,6 +47,7 @@ class RadioInfo(NamedTuple):
 
 class _Plan(NamedTuple):
     st: struct.Struct  # unpacks the wanted fields, in offset order
+    full: struct.Struct  # the same, then fc0, fc1, addr1, addr2, addr3, seq-ctl of a 24-byte 802.11 header
     flags_i: int
     freq_i: int
     sig0_i: int
@@ -123,7 +124,8 @@ def _compile(buf: bytes, it_len: int, pend: int) -> tuple[_Plan, bool]:
             if b == _SIGNAL and n == 0 and sig0_i < 0:
                 sig0_i = k
     pairs = tuple((d[_ANTENNA], d[_SIGNAL]) for _n, d in sorted(per_ns.items()) if _ANTENNA in d and _SIGNAL in d)
-    return _Plan(struct.Struct("".join(fmt)), flags_i, freq_i, sig0_i, pairs, words), cacheable
+    full = "".join(fmt) + (f"{it_len - pos}x" if it_len > pos else "") + "BB2x6s6s6sH"
+    return _Plan(struct.Struct("".join(fmt)), struct.Struct(full), flags_i, freq_i, sig0_i, pairs, words), cacheable
 
 
 def _plan(buf: bytes, it_len: int) -> _Plan:
@@ -165,28 +167,56 @@ def parse_header(buf: bytes) -> RadioInfo:
 def parse_frame(buf: bytes) -> Frame:
     """Radiotap + 802.11 bytes (link type 127, as from a monitor interface) -> :class:`Frame`.
 
-    Raises :class:`MalformedFrame` and nothing else for any input bytes.
+    Raises :class:`MalformedFrame` and nothing else for any input bytes. Fast path: one ``unpack_from``
+    for the radiotap fields and the 24-byte management/data header together.
     """
-    try:
-        if len(buf) < 8:
-            raise MalformedFrame(f"radiotap header truncated ({len(buf)} bytes)")
-        if buf[0]:
-            raise MalformedFrame(f"radiotap version {buf[0]} (expected 0)")
-        it_len = buf[2] | buf[3] << 8
-        if it_len < 8 or it_len > len(buf):
-            raise MalformedFrame(f"radiotap it_len {it_len} outside [8, {len(buf)}]")
+    n = len(buf)
+    if n < 8:
+        raise MalformedFrame(f"radiotap header truncated ({n} bytes)")
+    if buf[0]:
+        raise MalformedFrame(f"radiotap version {buf[0]} (expected 0)")
+    it_len = buf[2] | buf[3] << 8
+    if it_len < 8 or it_len > n:
+        raise MalformedFrame(f"radiotap it_len {it_len} outside [8, {n}]")
+    if buf[7] & 0x80:
         p = _plan(buf, it_len)
-        v = p.st.unpack_from(buf, 0)
-        flags = v[p.flags_i] if p.flags_i >= 0 else 0
-        end = len(buf) - 4 if flags & F_FCS else len(buf)
-        s0 = v[p.sig0_i] if p.sig0_i >= 0 else None
-        return parse_mpdu(buf, it_len, end, v[p.freq_i] if p.freq_i >= 0 else None,
-                          None if s0 == -128 else s0,
-                          tuple([(v[a], v[s]) for a, s in p.pairs if v[s] != -128]), bool(flags & F_BADFCS))
-    except MalformedFrame:
-        raise
-    except (struct.error, IndexError, ValueError, TypeError) as exc:  # defensive: never anything else
-        raise MalformedFrame(f"radiotap: {exc}") from None
+    else:
+        p = _CACHE.get(buf[2:8])
+        if p is None:
+            p = _plan(buf, it_len)
+    if n >= it_len + 24:
+        v = p.full.unpack_from(buf)
+        fi = p.flags_i
+        flags = v[fi] if fi >= 0 else 0
+        fc0 = v[-6]
+        end = n - 4 if flags & F_FCS else n
+        if not fc0 & 4 and end >= it_len + 24:  # management or data: the fused fast path
+            fc1 = v[-5]
+            qi, si, pr = p.freq_i, p.sig0_i, p.pairs
+            s0 = v[si] if si >= 0 else None
+            if not pr:
+                chains = ()
+            elif len(pr) == 1:
+                a, s = pr[0]
+                chains = ((v[a], v[s]),) if v[s] != -128 else ()
+            else:
+                chains = tuple([(v[a], v[s]) for a, s in pr if v[s] != -128])
+            eapol = None
+            if fc0 & 0x08 and not fc1 & 0x40 and not fc0 & 0x40:  # unprotected data with a body
+                h = it_len + 24 + (6 if fc1 & 3 == 3 else 0)
+                if fc0 & 0x80:
+                    h += 6 if fc1 & 0x80 else 2
+                if buf[h:h + 8] == SNAP_EAPOL:
+                    eapol = bytes(buf[h + 8:end])
+            return Frame(v[-3], v[-4], v[-1] >> 4, bool(fc1 & 0x08), (fc0 >> 2) & 3, fc0 >> 4,
+                         v[qi] if qi >= 0 else None, None if s0 == -128 else s0, chains, eapol,
+                         bool(flags & F_BADFCS), bool(fc1 & 0x40), v[-2])
+    v = p.st.unpack_from(buf, 0)
+    flags = v[p.flags_i] if p.flags_i >= 0 else 0
+    end = n - 4 if flags & F_FCS else n
+    s0 = v[p.sig0_i] if p.sig0_i >= 0 else None
+    return parse_mpdu(buf, it_len, end, v[p.freq_i] if p.freq_i >= 0 else None, None if s0 == -128 else s0,
+                      tuple([(v[a], v[s]) for a, s in p.pairs if v[s] != -128]), bool(flags & F_BADFCS))
 
 
 def encode_header(freq_mhz: int | None = None, signal_dbm: int | None = None,

@@ -37,7 +37,7 @@ class ChannelParams(NamedTuple):
     air_pl_1m_db: float = 28.06  # air-to-ground 1 m intercept (with the phone's real radiated power)
     per_width_db: float = 1.0  # logistic width of frame decoding around the sensitivity
     hpbw_deg: float = 60.0  # analytic beam (no template): half-power beam width
-    back_level_db: float = -18.0  # analytic beam: level far off the focus
+    back_level_db: float = -25.0  # analytic beam: level at 180 deg off the focus
 
 
 DEFAULT_PARAMS = ChannelParams()
@@ -79,11 +79,17 @@ def foliage_depth_m(rel_ned, canopy_m):
 
 
 def analytic_gains_db(look_dirs, u, params: ChannelParams = DEFAULT_PARAMS):
-    """Gaussian beam relative to its peak (dB): look_dirs (N, 3), u (..., 3) -> (..., N), <= 0."""
+    """Analytic lens beam relative to its peak (dB): look_dirs (N, 3), u (..., 3) -> (..., N), <= 0.
+
+    Gaussian main lobe (-3 dB at hpbw/2, -12 dB at theta = hpbw), then a linear fall to ``back_level_db``
+    at 180 deg: strictly decreasing, so no two directions far off the beam look alike (a flat floor would).
+    """
     cosang = np.clip(np.einsum("...k,nk->...n", u, look_dirs), -1, 1)
     theta = np.degrees(np.arccos(cosang))
-    g = -3.0 * (2 * theta / params.hpbw_deg) ** 2
-    return np.maximum(g, params.back_level_db)
+    h = params.hpbw_deg
+    main = -3.0 * (2 * theta / h) ** 2
+    tail = -12.0 + (params.back_level_db + 12.0) * (theta - h) / (180.0 - h)
+    return np.where(theta <= h, main, tail)
 
 
 class Beam:
@@ -108,7 +114,8 @@ class Beam:
             self.step = np.radians(step_deg)
             az = np.arange(0.0, 2 * np.pi + 1e-9, self.step)
             el = np.arange(-np.pi / 2, np.pi / 2 + 1e-9, self.step)
-            u = dir_from_azel(az[:, None], el[None, :])
+            aa, ee = np.meshgrid(az, el, indexing="ij")
+            u = dir_from_azel(aa, ee)
             arrs = lookup.template_arrays(template)
             g = np.asarray(lookup.gains_db(arrs, jnp.asarray(self.look_dirs), jnp.asarray(u)))
             self.table = g - float(np.max(template.gain_db))  # (A, E, N)

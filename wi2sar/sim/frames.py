@@ -108,6 +108,13 @@ RSN_IE = _ie(48, b"\x01\x00" + b"\x00\x0f\xac\x04" + b"\x01\x00\x00\x0f\xac\x04"
 RATES_IE = _ie(1, bytes([0x8C, 0x12, 0x98, 0x24, 0xB0, 0x48, 0x60, 0x6C]))
 
 
+def beacon(bssid: bytes, ssid: str, seq: int, channel: int = 149) -> bytes:
+    """The AP's beacon (100 TU): timestamp, interval, capabilities (privacy), SSID, rates, DS channel, RSN."""
+    body = struct.pack("<QHH", 0, 100, 0x0411) + _ie(0, ssid.encode()) + RATES_IE + _ie(3, bytes([channel])) \
+        + RSN_IE
+    return dot11(MGMT, BEACON, BROADCAST, bssid, bssid, seq, body)
+
+
 def probe_request(sa: bytes, ssid: str, seq: int) -> bytes:
     return dot11(MGMT, PROBE_REQ, BROADCAST, sa, BROADCAST, seq, _ie(0, ssid.encode()) + RATES_IE)
 

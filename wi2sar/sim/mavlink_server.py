@@ -2,8 +2,9 @@
 
 ``VehicleServer(vehicle, "tcp:127.0.0.1:0", speedup=50.0).start()`` runs the virtual clock in a thread at
 ``speedup`` x real time; ``speedup=None`` is lock-step: nothing moves until the caller runs
-``server.advance(dt_s)`` (the mission loop owns the clock; pass ``pump=server.pump`` and
-``clock=server.clock`` to :class:`~wi2sar.flight.link.AutopilotLink`). Clients connect with
+``server.advance(dt_s)`` (the mission loop owns the clock; pass ``pump=server.pump`` to
+:class:`~wi2sar.flight.link.AutopilotLink`). In both modes pass ``clock=server.clock`` so the link's
+timeouts and time_boot_ms pairing run on vehicle time. Clients connect with
 ``tcp:127.0.0.1:PORT`` (TCP) or ``udpout:127.0.0.1:PORT`` (UDP: the server answers the last sender).
 
 ArduPilot rules modelled here (``../shared/notes/mavlink.md``): nothing but HEARTBEAT streams until
@@ -65,7 +66,7 @@ class VehicleServer:
     """MAVLink endpoint of a simulated vehicle; see the module docstring."""
 
     def __init__(self, vehicle: SimVehicle, conn: str = "tcp:127.0.0.1:0", speedup: float | None = 50.0,
-                 physics_hz: float = 50.0, sysid: int = 1, compid: int = 1, request_int_every: int = 2):
+                 physics_hz: float = 25.0, sysid: int = 1, compid: int = 1, request_int_every: int = 2):
         self.vehicle = vehicle
         self.speedup = speedup
         self.dt_s = 1.0 / physics_hz
@@ -84,6 +85,7 @@ class VehicleServer:
         self.received_statustexts: list[str] = []
         self.received: dict[str, int] = {}
         self.rejected_setpoints: list[str] = []
+        self.sent: dict[str, int] = {}
         self.bad_packets = 0
         self.dropped_out = 0
         self.link_down_until_s = -1.0
@@ -91,6 +93,7 @@ class VehicleServer:
         self._thread: threading.Thread | None = None
         self._client: socket.socket | None = None
         self._udp_peer: tuple[str, int] | None = None
+        self._next_accept_s = 0.0
         kind, _, rest = conn.partition(":")
         host, _, port = rest.rpartition(":")
         self.kind = kind
@@ -204,7 +207,8 @@ class VehicleServer:
 
     def _poll(self) -> None:
         chunks: list[bytes] = []
-        if self.kind == "tcp":
+        if self.kind == "tcp" and (self._client is None or self.vehicle.t_s >= self._next_accept_s):
+            self._next_accept_s = self.vehicle.t_s + 1.0
             try:
                 c, _ = self._listen.accept()
                 c.setblocking(False)
@@ -213,6 +217,7 @@ class VehicleServer:
                 self._client = c
             except (BlockingIOError, InterruptedError):
                 pass
+        if self.kind == "tcp":
             while self._client is not None:
                 try:
                     data = self._client.recv(65536)
@@ -253,6 +258,8 @@ class VehicleServer:
                     self.bad_packets += 1
 
     def send(self, msg) -> None:
+        t = msg.get_type()
+        self.sent[t] = self.sent.get(t, 0) + 1
         self.mav.send(msg)
 
     # ---------------------------------------------------------------- outbound

@@ -63,7 +63,8 @@ class Radio:
     quant_db: float = 1.0  # RSS reporting resolution
     shadowing_sigma_db: float = 4.0
     shadowing_corr_m: float = 20.0  # decorrelation distance (Gudmundson) of the drone-position field
-    rician_k_db: float = 6.0  # per-antenna fading, K factor in line of sight (0 dB under canopy)
+    rician_k_db: float = 10.0  # per-antenna Rician K factor in line of sight (the lens rejects most multipath)
+    foliage_k_db: float = 6.0  # K factor for a phone under canopy
 
 
 @dataclass(frozen=True)
@@ -85,7 +86,8 @@ class Search:
     stop_count: int = 3
     guided_speed_ms: float = 3.0
     final_alt_m: float = 20.0
-    estimate_window: int = 8  # snapshots fused per guidance decision
+    guided: bool = True  # phase 2 (direction-guided approach) after a target is proven; false = survey only
+    max_targets: int = 0  # end the mission after locating this many targets (0 = fly the whole plan)
 
 
 @dataclass(frozen=True)
@@ -187,7 +189,11 @@ def _coerce(value: Any, typ: Any, default: Any, where: str) -> Any:
         if not isinstance(value, list) or len(value) != len(default):
             raise UserError(f"{where}: expected a list of {len(default)} numbers")
         return tuple(_coerce(v, float, 0.0, where) for v in value)
-    if typ is int or isinstance(default, bool) is False and isinstance(default, int):
+    if typ is bool or isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise UserError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if typ is int or isinstance(default, int):
         if isinstance(value, bool) or not isinstance(value, int):
             raise UserError(f"{where}: expected an integer, got {value!r}")
         return int(value)
@@ -255,6 +261,8 @@ def _check(s: Scenario, src: str) -> None:
     need(0 < r.quant_db <= 5, "[radio] quant_db", "a resolution in dB in (0, 5]")
     need(0 <= r.shadowing_sigma_db <= 20, "[radio] shadowing_sigma_db", "a standard deviation in dB in [0, 20]")
     need(r.shadowing_corr_m > 0, "[radio] shadowing_corr_m", "a positive distance in metres")
+    need(-10 <= r.rician_k_db <= 40 and -10 <= r.foliage_k_db <= 40, "[radio] rician_k_db/foliage_k_db",
+         "a K factor in dB in [-10, 40]")
     d = s.drone
     need(5 <= d.alt_m <= 120, "[drone] alt_m", "an altitude in metres in [5, 120]")
     need(0.2 <= d.speed_ms <= d.max_speed_ms, "[drone] speed_ms", "a speed in m/s in [0.2, max_speed_ms]")
@@ -264,7 +272,7 @@ def _check(s: Scenario, src: str) -> None:
     need(45 <= q.stop_elevation_deg < 90, "[search] stop_elevation_deg", "an elevation in [45, 90) degrees")
     need(1 <= q.stop_count <= 50, "[search] stop_count", "an integer in [1, 50]")
     need(q.final_alt_m >= d.min_alt_m, "[search] final_alt_m", "at least [drone] min_alt_m")
-    need(1 <= q.estimate_window <= 200, "[search] estimate_window", "an integer in [1, 200]")
+    need(0 <= q.max_targets <= 100, "[search] max_targets", "an integer in [0, 100]")
     need(len(s.networks) >= 1, "[[network]]", "at least one known network")
     names = [n.name for n in s.networks]
     need(len(set(names)) == len(names), "[[network]] name", "unique names")

@@ -201,7 +201,7 @@ class SimVehicle:
         if mode == "RTL":
             self.rtl_phase = "climb"
         if mode in ("LOITER", "POSHOLD", "BRAKE", "ALT_HOLD", "GUIDED"):
-            self.guided_pos = self.pos.copy() if not self.landed else None
+            self.guided_pos = self._stopping_point() if not self.landed else None
 
     def pilot_set_mode(self, mode: str) -> None:
         """Fault injection: the pilot flips the mode switch (or a GCS changes mode) -- always obeyed."""
@@ -281,7 +281,13 @@ class SimVehicle:
         self._text(f"Guided: {why}; stopping", 4)
         self.guided_vel = None
         if not self.landed:
-            self.guided_pos = self.pos.copy()
+            self.guided_pos = self._stopping_point()
+
+    def _stopping_point(self) -> np.ndarray:
+        """Where braking at the acceleration limit ends (ArduCopter's stopping point)."""
+        v = self.vel.copy()
+        v[2] = 0.0
+        return self.pos + v * np.linalg.norm(v) / (2.0 * self.params.accel_ms2)
 
     def set_mission(self, items: list[MissionCmd]) -> None:
         self.mission = list(items)
@@ -353,31 +359,31 @@ class SimVehicle:
                 self._enter("RTL")
 
     def _goto(self, target: np.ndarray, speed_ms: float, origin: np.ndarray | None = None) -> np.ndarray:
-        """Velocity toward a point (sqrt-controller so it stops there), tracking the origin->target line."""
+        """Velocity toward a point (sqrt-controller so it stops there), tracking the origin->target line.
+
+        Scalar math: this runs every physics step."""
         p = self.params
-        d = target - self.pos
-        dh = d[:2]
-        dist_h = float(np.linalg.norm(dh))
-        v = np.zeros(3)
+        px, py, pz = float(self.pos[0]), float(self.pos[1]), float(self.pos[2])
+        dx, dy, dz = float(target[0]) - px, float(target[1]) - py, float(target[2]) - pz
+        dist_h = math.hypot(dx, dy)
+        vx = vy = 0.0
         if dist_h > 1e-6:
             s = min(speed_ms, math.sqrt(2.0 * p.accel_ms2 * 0.8 * dist_h), 1.2 * dist_h)
-            v[:2] = dh / dist_h * s
+            vx, vy = dx / dist_h * s, dy / dist_h * s
             if origin is not None:
-                seg = (target - origin)[:2]
-                L = float(np.linalg.norm(seg))
+                sx, sy = float(target[0]) - float(origin[0]), float(target[1]) - float(origin[1])
+                L = math.hypot(sx, sy)
                 if L > 1.0:
-                    t_hat = seg / L
-                    rel = self.pos[:2] - origin[:2]
-                    cross = rel - t_hat * float(rel @ t_hat)
-                    along = t_hat * s
-                    v[:2] = along - 0.8 * cross
-                    sn = float(np.linalg.norm(v[:2]))
-                    if sn > s and sn > 0:
-                        v[:2] *= s / sn
-        dz = float(d[2])
+                    tx, ty = sx / L, sy / L
+                    rx, ry = px - float(origin[0]), py - float(origin[1])
+                    along = rx * tx + ry * ty
+                    cx, cy = rx - tx * along, ry - ty * along
+                    vx, vy = tx * s - 0.8 * cx, ty * s - 0.8 * cy
+                    sn = math.hypot(vx, vy)
+                    if sn > s > 0:
+                        vx, vy = vx * s / sn, vy * s / sn
         vz_lim = p.descent_ms if dz > 0 else p.climb_ms
-        v[2] = float(np.clip(1.0 * dz, -vz_lim, vz_lim))
-        return v
+        return np.array([vx, vy, min(max(dz, -vz_lim), vz_lim)])
 
     def _desired_velocity(self) -> np.ndarray:
         p = self.params
@@ -389,8 +395,7 @@ class SimVehicle:
                 if self.t_s - self.guided_vel_t > p.guided_timeout_s:
                     self.events.append((self.t_s, "guided velocity timeout: stopping"))
                     self.guided_vel = None
-                    self.guided_pos = self.pos.copy()
-                    self.guided_pos[2] = self.pos[2]
+                    self.guided_pos = self._stopping_point()
                 else:
                     v = self.guided_vel.copy()
                     sh = float(np.linalg.norm(v[:2]))

@@ -62,6 +62,7 @@ class RadioWorld:
         self.bssids = {nic: nic_mac(k) for k, nic in enumerate(self.nic_ids)}
         self.freq_mhz = int(round(scenario.radio.freq_hz / 1e6))
         self.pose = Pose(np.zeros(3), np.eye(3))
+        self.emit_beacons = True
         self.out: list[Capture] = []
         self.counters = {"tx": 0, "captured": 0, "malformed_injected": 0, "silent_nic_drops": 0}
         half = max(scenario.area.width_m, scenario.area.height_m) / 2 + 100
@@ -116,7 +117,7 @@ class RadioWorld:
     def antenna_rss_dbm(self, st: Station) -> np.ndarray:
         """One packet's true per-antenna RSS (N,) dBm, with Rician fading."""
         base, _ = self._link_db(st)
-        k_db = self.sc.radio.rician_k_db if st.canopy_m <= 0 else 0.0
+        k_db = self.sc.radio.rician_k_db if st.canopy_m <= 0 else self.sc.radio.foliage_k_db
         return base + ch.rician_db(self.rng, k_db, base.shape)
 
     def uplink(self, st: Station, t_s: float, mpdu: bytes, ack: bool = True) -> bool:
@@ -184,6 +185,19 @@ class RadioWorld:
         self.counters["captured"] += 1
         self.out.append(Capture(nic, t_s, data))
 
+    def _beacons(self, t0: float, t1: float) -> None:
+        """Each NIC's monitor sees its own AP's beacons every 102.4 ms (echoes, no signal): NIC heartbeat."""
+        period = 0.1024
+        k0, k1 = int(np.ceil(t0 / period)), int(np.ceil(t1 / period))
+        ssid = self.sc.networks[0].ssid
+        for j, nic in enumerate(self.nic_ids):
+            for k in range(k0, k1):
+                t = k * period + 1e-4 * j
+                if self._nic_silent(nic, t):
+                    continue
+                self._emit(nic, t, F.radiotap(int(t * 1e6), self.freq_mhz, [])
+                           + F.beacon(self.bssids[nic], ssid, k & 0xFFF, self.sc.radio.channel))
+
     # -- the clock ---------------------------------------------------------------------------------------
     def step(self, t0_s: float, t1_s: float, pose: Pose) -> list[Capture]:
         """Advance every station over [t0, t1) with the drone at ``pose``; captures sorted by time."""
@@ -193,6 +207,8 @@ class RadioWorld:
             st._k = k
             st.advance(t0_s, t1_s, self)
         self._inject_malformed(t0_s, t1_s)
+        if self.emit_beacons:
+            self._beacons(t0_s, t1_s)
         self.out.sort(key=lambda c: c.t_s)
         return self.out
 

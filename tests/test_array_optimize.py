@@ -1,0 +1,85 @@
+"""Layout co-optimisation: it lowers the objective, satisfies the constraints, and saves a usable layout."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from wi2sar.array import load_layout
+from wi2sar.array.beam import gaussian_gain_fn
+from wi2sar.array.optimize import (Constraints, Objective, assign_nics, check_layout, constraints_for,
+                                   element_spacing_deg, optimize_layout)
+from wi2sar.errors import UserError
+from wi2sar.spec import load_lens
+
+SMALL = Objective(n_dirs=120, n_truth_amb=40, n_cand_amb=120)
+
+
+@pytest.fixture(scope="module")
+def spec(root):
+    return load_lens(root / "lenses" / "wifi-5g-15cm.toml")
+
+
+def test_element_spacing_closed_form(spec):
+    # 1 x 3 cm element: diagonal sqrt(10) cm; on R = 7.5 cm the centre angle is 2 asin(diag / 2R)
+    assert element_spacing_deg(0.075, 0.01, 0.03) == pytest.approx(np.degrees(2 * np.arcsin(0.0316228 / 0.15)),
+                                                                     rel=1e-5)
+    assert constraints_for(spec).min_spacing_deg == pytest.approx(24.34, abs=0.01)
+    with pytest.raises(UserError, match="does not fit"):
+        element_spacing_deg(0.01, 0.01, 0.03)
+
+
+def test_optimizer_lowers_objective_and_meets_constraints(spec, tmp_path):
+    layout, rep = optimize_layout(spec, gaussian_gain_fn(60.0), 6, steps=60, objective=SMALL, progress=False)
+    assert rep["loss_last"] < rep["loss_first"]
+    assert rep["after"]["objective_bound_deg"] < rep["before"]["objective_bound_deg"]
+    c = rep["after"]["constraints"]
+    assert c["ok"]
+    assert c["max_el_deg"] <= 90 - 15 + 1e-6 and c["min_el_deg"] >= -15 - 1e-6
+    assert c["min_separation_deg"] >= element_spacing_deg(0.075, 0.01, 0.03) - 1e-6
+    path = tmp_path / "opt.json"
+    layout.save(path)
+    back = load_layout(path)
+    assert back.n == 6 and len(set(back.nics)) == 3 and sorted(back.chains) == [1, 1, 1, 2, 2, 2]
+    np.testing.assert_allclose(back.look_dirs(), layout.look_dirs(), atol=1e-6)
+
+
+def test_spacing_penalty_separates_a_crowded_start(spec):
+    from wi2sar.array.layout import Layout
+
+    # six antennas within 10 deg of each other: far inside the 24 deg spacing
+    az = np.array([0.0, 5.0, 10.0, 0.0, 5.0, 10.0])
+    el = np.array([30.0, 30.0, 30.0, 36.0, 36.0, 36.0])
+    crowded = Layout(tuple(f"A{i}_1" for i in range(6)), az, el)
+    cons = Constraints(min_el_deg=-15, mount_keepout_deg=15, min_spacing_deg=24.34)
+    assert not check_layout(crowded.look_dirs(), cons)["ok"]
+    layout, rep = optimize_layout(spec, gaussian_gain_fn(60.0), 6, steps=40, objective=SMALL, init=crowded,
+                                  constraints=cons, progress=False)
+    assert rep["after"]["constraints"]["ok"], rep["after"]["constraints"]
+
+
+def test_nic_pairs_are_far_apart():
+    d = np.array([[1.0, 0, 0], [0.99, 0.141, 0], [-1.0, 0, 0], [-0.99, -0.141, 0]])
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    tags, nics, chains = assign_nics(d)
+    assert nics[0] == nics[2] or nics[0] == nics[3]  # antenna 0 is paired with one on the far side
+    assert nics[1] != nics[0]
+    with pytest.raises(UserError):
+        assign_nics(d[:3])
+
+
+def test_cli_layout_optimize(root, tmp_path):
+    out, png = tmp_path / "l.json", tmp_path / "l.png"
+    cmd = [sys.executable, "-m", "wi2sar", "layout", "optimize", "--lens", str(root / "lenses" / "wifi-5g-15cm.toml"),
+           "--template", "gaussian:60", "--antennas", "4", "--out", str(out), "--steps", "15", "--plot", str(png),
+           "--json"]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    rep = json.loads(p.stdout)
+    assert rep["after"]["constraints"]["ok"] and png.stat().st_size > 10_000
+    assert load_layout(out).n == 4
+    bad = subprocess.run(cmd[:8] + ["gaussian:abc", "--antennas", "4", "--out", str(out)], capture_output=True,
+                         text=True, timeout=120)
+    assert bad.returncode == 2 and "gaussian:HPBW_DEG" in bad.stderr and "Traceback" not in bad.stderr

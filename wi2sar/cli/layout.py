@@ -1,0 +1,115 @@
+"""``wi2sar layout optimize``: co-optimise antenna look directions on a lens against the AoA bound.
+
+    wi2sar layout optimize --lens lenses/wifi-5g-15cm.toml --template T.npz --antennas 10 --out layout.json
+        [--steps K] [--plot PNG] [--json]
+
+``--template`` is a wi2sar-template/1 file, or ``gaussian:HPBW_DEG`` for an analytic beam, or ``model`` to
+optimise the lens's contrast scale and element exponent jointly through the optics model.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("layout", help="antenna layouts: co-optimise against the AoA bound", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    lsub = p.add_subparsers(dest="layout_command", metavar="ACTION", parser_class=type(p))
+    lsub.required = True
+    o = lsub.add_parser("optimize", help="optimise look directions (and model lens params) with optax")
+    o.add_argument("--lens", required=True, help="lens spec (TOML)")
+    o.add_argument("--template", required=True, help="template .npz, 'gaussian:HPBW_DEG', or 'model'")
+    o.add_argument("--antennas", type=int, required=True, help="number of antennas (2 per NIC)")
+    o.add_argument("--out", required=True, help="output layout JSON (wi2sar-layout/1)")
+    o.add_argument("--steps", type=int, default=300, help="Adam steps (default 300)")
+    o.add_argument("--lr", type=float, default=0.03, help="Adam learning rate (default 0.03)")
+    o.add_argument("--seed", type=int, default=0)
+    o.add_argument("--sigma-db", type=float, default=2.0, help="RSS noise std in the bound (dB, default 2)")
+    o.add_argument("--margin-db", type=float, default=25.0,
+                   help="on-axis level above the receiver floor; weaker antennas count as unheard (default 25; "
+                        "<= 0: all heard)")
+    o.add_argument("--ambiguity-weight", type=float, default=10.0, help="deg of objective per unit correlation")
+    o.add_argument("--min-el-deg", type=float, default=-15.0,
+                   help="horizon limit: no antenna looks above the horizon by more than -this (default -15)")
+    o.add_argument("--mount-keepout-deg", type=float, default=15.0,
+                   help="elements (at -R d) stay this far from the top pole where the mount is, i.e. look "
+                        "el <= 90 - this (default 15)")
+    o.add_argument("--init", help="start from this layout file instead of a spread-out lattice")
+    o.add_argument("--plot", help="write a PNG of the layout and bound maps, before/after")
+    o.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    o.set_defaults(func=_optimize)
+
+
+def _template_arg(text: str, spec):
+    from wi2sar.errors import UserError
+
+    if text.startswith("gaussian:"):
+        from wi2sar.array.beam import gaussian_gain_fn
+
+        try:
+            hpbw = float(text.split(":", 1)[1])
+        except ValueError:
+            raise UserError(f"--template {text}: expected gaussian:HPBW_DEG, e.g. gaussian:60") from None
+        if not 5 <= hpbw <= 180:
+            raise UserError(f"--template {text}: HPBW must be in [5, 180] deg")
+        return gaussian_gain_fn(hpbw), None
+    if text == "model":
+        from wi2sar.array.beam import optics_model_beam
+
+        return None, optics_model_beam(spec)
+    from wi2sar.template.format import load_template
+
+    return load_template(text), None
+
+
+def _optimize(args: argparse.Namespace) -> int:
+    from wi2sar.array.layout import load_layout
+    from wi2sar.array.optimize import Objective, constraints_for, optimize_layout, problem_for
+    from wi2sar.errors import UserError
+    from wi2sar.spec import load_lens
+
+    if args.steps < 1:
+        raise UserError(f"--steps {args.steps}: expected a positive number of steps")
+    if args.sigma_db <= 0:
+        raise UserError(f"--sigma-db {args.sigma_db}: expected a positive noise std in dB")
+    spec = load_lens(args.lens)
+    template, model = _template_arg(args.template, spec)
+    cons = constraints_for(spec, args.min_el_deg, args.mount_keepout_deg)
+    obj = Objective(sigma_db=args.sigma_db, margin_db=args.margin_db if args.margin_db > 0 else None,
+                    ambiguity_weight_deg=args.ambiguity_weight)
+    init = load_layout(args.init) if args.init else None
+    layout, report = optimize_layout(spec, template, args.antennas, steps=args.steps, learning_rate=args.lr,
+                                     seed=args.seed, constraints=cons, objective=obj, model=model, init=init,
+                                     progress=True)
+    try:
+        layout.save(args.out)
+    except OSError as exc:
+        raise UserError(f"{args.out}: cannot write layout ({exc.strerror})") from None
+    report["out"] = args.out
+    if args.plot:
+        import numpy as np
+
+        from wi2sar.array.optimize import initial_dirs, layout_dirs_body
+        from wi2sar.array.plot import plot_layouts
+
+        problem = problem_for(spec, template, cons, obj, model)
+        d0 = layout_dirs_body(init, spec) if init else initial_dirs(args.antennas, cons, args.seed)
+        panels = {"before": (d0, report["lens_params_init"]),
+                  "after": (np.asarray(layout_dirs_body(layout, spec)), report["lens_params"])}
+        report["plot"] = str(plot_layouts(args.plot, problem, panels))
+    report.pop("history", None)
+    if args.json:
+        print(json.dumps(report))
+    else:
+        b0, b1 = report["before"]["bound"], report["after"]["bound"]
+        print(f"{layout.name}: {layout.n} antennas -> {args.out}")
+        print(f"  bound median {b0['median_deg']:.2f} -> {b1['median_deg']:.2f} deg, p90 {b0['p90_deg']:.2f} -> "
+              f"{b1['p90_deg']:.2f} deg; ambiguity {report['before']['ambiguity_mean']:.3f} -> "
+              f"{report['after']['ambiguity_mean']:.3f}; constraints ok: {report['after']['constraints']['ok']}")
+        if report["lens_params"]:
+            print(f"  lens params: {report['lens_params']}")
+        sys.stdout.flush()
+    return 0

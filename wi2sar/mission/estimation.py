@@ -1,0 +1,121 @@
+"""Direction estimates for the mission: the estimator (``wi2sar.doa.DirectionFinder``) on batches of snapshots,
+turned into world directions with the reported attitude and fused causally per target (``wi2sar.doa.fusion``).
+
+When the scenario names no template file (or the file is not built in this checkout) the analytic beam of
+:mod:`wi2sar.sim.channel` is written as an axisymmetric :class:`~wi2sar.template.Template`, so the world and
+the estimator still share one beam description (the mission log says which one was used).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from wi2sar.frames import bearing_from_world_dir, dir_from_azel
+from wi2sar.sim.channel import DEFAULT_PARAMS, ChannelParams, analytic_gains_db
+from wi2sar.template.format import Template, load_template
+
+BATCH = 16  # estimator batch (padded, so the jitted search compiles once)
+
+
+def analytic_template(params: ChannelParams = DEFAULT_PARAMS) -> Template:
+    """The analytic Gaussian beam as an axisymmetric template (theta 0..180 deg, 1 deg steps)."""
+    theta = np.arange(0.0, 181.0)
+    u = dir_from_azel(np.zeros_like(theta), np.radians(90.0 - theta))  # angle theta from +z
+    g = analytic_gains_db(np.array([[0.0, 0.0, 1.0]]), u, params)[:, 0]
+    return Template(theta, np.array([0.0]), g[None, :],
+                    {"source": "model", "provenance": {"kind": "wi2sar.sim analytic beam",
+                                                       "hpbw_deg": params.hpbw_deg}})
+
+
+def load_beam(scenario) -> tuple[Template, str]:
+    """The scenario's template, or the analytic beam when none is given/present: (template, description)."""
+    name = scenario.drone.template
+    if name:
+        path = scenario.resolve(name)
+        if path.is_file():
+            return load_template(path), str(path)
+        return analytic_template(), f"analytic beam ({name} not found)"
+    return analytic_template(), "analytic beam"
+
+
+class WorldEstimate(NamedTuple):
+    t_s: float
+    bearing_rad: float
+    el_rad: float  # depression
+    quality: float
+    v_ned: np.ndarray  # (3,)
+    k: int = -1  # row of the batch it came from
+
+
+class Estimator:
+    """Batched snapshot -> body (az, el, quality) -> world direction, with the attitude of each snapshot."""
+
+    def __init__(self, template: Template, layout, floor_dbm: float | None = None):
+        from wi2sar.doa import DirectionFinder
+
+        self.df = DirectionFinder(template, layout, floor_dbm=floor_dbm)
+        self.n = layout.n
+
+    def body(self, rss_dbm: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """rss (k, N) dBm (NaN missing) -> az_rad, el_rad, quality (k,) in padded batches of BATCH."""
+        rss = np.asarray(rss_dbm, float).reshape(-1, self.n)
+        out = [np.empty(0)] * 3
+        for s in range(0, len(rss), BATCH):
+            chunk = rss[s:s + BATCH]
+            pad = np.full((BATCH, self.n), np.nan)
+            pad[: len(chunk)] = chunk
+            az, el, q = self.df.estimate(np.nan_to_num(pad, nan=-127.0))
+            out = [np.concatenate([o, x[: len(chunk)]]) for o, x in zip(out, (az, el, q), strict=True)]
+        return np.radians(out[0]), np.radians(out[1]), out[2]
+
+    def world(self, t_s: np.ndarray, rss_dbm: np.ndarray, rotations: np.ndarray) -> list[WorldEstimate]:
+        az, el, q = self.body(rss_dbm)
+        res = []
+        for k in range(len(az)):
+            if not np.isfinite(az[k]) or not np.isfinite(q[k]):
+                continue
+            v = rotations[k] @ dir_from_azel(az[k], el[k])
+            b, e = bearing_from_world_dir(v)
+            res.append(WorldEstimate(float(t_s[k]), float(b), float(e), float(q[k]), v, k))
+        return res
+
+
+class Fusion:
+    """Per-target causal fusion on a world grid (wi2sar.doa.fusion): update with each estimate, read the mean."""
+
+    def __init__(self, n_dirs: int = 400, kappa_per_quality: float = 12.0, max_gap_s: float = 20.0):
+        from wi2sar.doa import fusion
+
+        self.f = fusion
+        self.grid = fusion.make_grid(n_dirs, min_el_deg=-10.0)
+        self.params = fusion.FusionParams(max_gap_s=max_gap_s, range_m=60.0)
+        self.kappa = kappa_per_quality
+        self.states: dict[bytes, object] = {}
+        self.latest: dict[bytes, WorldEstimate] = {}
+
+    def update(self, target: bytes, ests: list[WorldEstimate], speed_ms: float) -> WorldEstimate:
+        """Fuse the estimates of one tick (summed log-likelihoods at the latest time) into ``target``'s state."""
+        import jax.numpy as jnp
+
+        st = self.states.get(target) or self.f.init(self.grid)
+        ll = 0.0
+        for est in ests:
+            kappa = self.kappa * max(est.quality, 0.05) ** 2
+            ll = ll + self.f.estimate_loglik(jnp.asarray(est.v_ned, self.grid.dirs.dtype), kappa, self.grid)
+        last = ests[-1]
+        st, mean = self.f.update(st, ll, last.t_s, float(speed_ms), self.grid, self.params)
+        self.states[target] = st
+        v = np.asarray(mean, float)
+        b, e = bearing_from_world_dir(v)
+        fused = WorldEstimate(last.t_s, float(b), float(e), float(np.mean([x.quality for x in ests])), v)
+        self.latest[target] = fused
+        return fused
+
+    def reset(self, target: bytes) -> None:
+        self.states.pop(target, None)
+        self.latest.pop(target, None)
+
+
+__all__ = ["analytic_template", "load_beam", "Estimator", "Fusion", "WorldEstimate", "BATCH"]

@@ -1,0 +1,407 @@
+"""The end-to-end mission: radio world -> frame bytes on N NICs -> runtime parser / handshake verifier / target
+registry / snapshot aggregator -> estimator -> world-frame fusion -> decisions -> vehicle over MAVLink.
+
+One virtual clock (the vehicle's): every ``tick_s`` the radio world runs with the vehicle's *true* pose, the
+captures go through the same runtime code as live monitor sockets, and once per ``decide_s`` the mission
+decides from what the autopilot *reported*. Nothing in the decision path reads simulation truth; truth is
+only used afterwards to score (error_m, discovery latency).
+
+Logs (append-only, in ``out_dir``): ``mission.jsonl`` (events, faults, counters), ``snapshots.jsonl`` (every
+snapshot of a proven target with the reported pose), ``decisions.jsonl`` (every decision's inputs and
+command; ``wi2sar mission --replay DIR`` re-runs them), ``frames-*.pcapng`` (every frame of a target and the
+handshakes, through the runtime's pcapng ring), ``telemetry.jsonl`` (the link's log).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from wi2sar.errors import UserError
+from wi2sar.sim.scenario import Scenario
+
+
+@dataclass
+class Track:
+    """What the mission knows about one proven target (plus truth for scoring, filled afterwards)."""
+
+    mac: bytes
+    ssid: str
+    proven_s: float
+    first_heard_s: float
+    snapshots: int = 0
+    located_s: float | None = None
+    located_ned: tuple | None = None
+    uncertainty_m: float | None = None
+    lost_until_s: float = -math.inf
+    estimates: list = field(default_factory=list)  # (t, pos_n, pos_e, bearing, el, quality) of decisions
+
+
+class JsonLog:
+    """Append-only JSON lines (O_APPEND)."""
+
+    def __init__(self, path: Path):
+        from wi2sar.runtime.records import SnapshotLog
+
+        self._log = SnapshotLog(path)
+
+    def write(self, event: str, t_s: float, **kw) -> None:
+        self._log.append({"event": event, "t_s": round(float(t_s), 4), **kw})
+
+    def close(self) -> None:
+        self._log.close()
+
+
+class _Timer:
+    def __init__(self):
+        self.s = defaultdict(float)
+
+    def add(self, key: str, t0: float) -> float:
+        t = time.perf_counter()
+        self.s[key] += t - t0
+        return t
+
+
+def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehicle: str = "sim",
+                speed: float | None = None, progress: bool = True, tick_s: float = 0.2,
+                decide_s: float = 1.0, write_pictures: bool = True) -> dict:
+    """Fly one mission; returns the JSON-able result (see ``wi2sar mission --help``)."""
+    import jax  # noqa: F401 -- import before timing (first import is slow)
+
+    from wi2sar.array import load_layout
+    from wi2sar.mission.estimation import Estimator, Fusion, load_beam
+    from wi2sar.mission.guide import Command, GuideParams, GuideState, guide_step, survey_velocity, zigzag
+    from wi2sar.mission.vehicles import MavVehicle
+    from wi2sar.runtime import nicmap, wpa
+    from wi2sar.runtime.aggregate import SnapshotAggregator
+    from wi2sar.runtime.frame import MalformedFrame, mac_str
+    from wi2sar.runtime.handshake import HandshakeTracker
+    from wi2sar.runtime.radiotap import parse_frame
+    from wi2sar.runtime.records import PcapngRing
+    from wi2sar.runtime.targets import TargetRegistry
+    from wi2sar.sim.channel import Beam, working_range_m
+    from wi2sar.sim.world import Pose, RadioWorld
+
+    seed = sc.meta.seed if seed is None else int(seed)
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"--out {out}: cannot create ({exc.strerror})") from None
+    wall0 = time.perf_counter()
+    timer = _Timer()
+    log = JsonLog(out / "mission.jsonl")
+    dlog = JsonLog(out / "decisions.jsonl")
+    slog = JsonLog(out / "snapshots.jsonl")
+    layout = load_layout(sc.resolve(sc.drone.layout))
+    template, beam_desc = load_beam(sc)
+    world = RadioWorld(sc, layout, seed, beam=Beam(layout.look_dirs(), template))
+    estimator = Estimator(template, layout)
+    fusion = Fusion()
+    nmap = nicmap.from_layout(layout, macs=dict(world.bssids))
+    registry = TargetRegistry(tuple(n.ssid.encode() for n in sc.networks))
+    tracker = HandshakeTracker({n.ssid.encode(): wpa.pmk(n.passphrase, n.ssid) for n in sc.networks})
+    agg = SnapshotAggregator(nmap, layout, timeout_s=0.05, accept=registry.proven)
+    ring = PcapngRing(out, list(world.nic_ids), prefix="frames")
+    reliable = sc.search.reliable_range_m or working_range_m(15.0, sc.radio.sensitivity_dbm, sc.radio.freq_hz)
+    spacing = sc.search.spacing_m or 2 * math.sqrt(max(reliable**2 - sc.drone.alt_m**2, 1.0))
+    plan = zigzag(sc.area.width_m, sc.area.height_m, spacing, sc.drone.alt_m)
+    gp = GuideParams(speed_ms=sc.search.guided_speed_ms, stop_el_rad=math.radians(sc.search.stop_elevation_deg),
+                     stop_count=sc.search.stop_count, final_alt_m=sc.search.final_alt_m)
+    log.write("start", 0.0, scenario=sc.meta.name, source=sc.source, seed=seed, vehicle=vehicle, beam=beam_desc,
+              layout=str(sc.resolve(sc.drone.layout)), template=str(sc.resolve(sc.drone.template))
+              if sc.drone.template else "", tick_s=tick_s, decide_s=decide_s, plan_ned=np.round(plan, 3).tolist(),
+              guide=gp._asdict(), speed_ms=sc.drone.speed_ms, ground_down_m=-sc.area.terrain_height_m,
+              nics=list(world.nic_ids), spacing_m=spacing, legs=len(plan) // 2,
+              networks=[n.ssid for n in sc.networks], victims=len(sc.victims), bystanders=len(world.stations)
+              - len(sc.victims), faults=[f.kind for f in sc.faults])
+    tlog = None
+    try:
+        from wi2sar.flight.telemetry_log import TelemetryLog
+
+        tlog = TelemetryLog(out / "telemetry.jsonl")
+    except Exception:  # noqa: BLE001 -- telemetry logging is optional
+        tlog = None
+    home_ne = (float(plan[0][0]), float(plan[0][1]))
+    try:
+        veh = MavVehicle(sc.area.center_lat_deg, sc.area.center_lon_deg, home_ne,
+                         conn=None if vehicle == "sim" else vehicle, log=tlog)
+    except Exception as exc:  # noqa: BLE001 -- LinkError or socket errors: one line for the user
+        raise UserError(f"--vehicle {vehicle}: cannot connect ({exc})") from None
+    veh.start(sc.drone.alt_m)
+    warm = np.linspace(-85.0, -60.0, layout.n)[None]  # compile the jitted search and fusion before the clock runs
+    fusion.update(b"warm-up", estimator.world(np.zeros(1), warm, np.eye(3)[None]), 0.0)
+    fusion.reset(b"warm-up")
+    t0 = veh.now()
+    wall_loop0 = time.perf_counter()
+    log.write("takeoff-done", 0.0, vehicle_t_s=t0)
+    timer.add("startup", wall0)
+
+    tracks: dict[bytes, Track] = {}
+    first_heard: dict[bytes, float] = {}
+    truth_in_range: dict[str, float] = {}
+    counters = defaultdict(int)
+    nic_last: dict[str, float] = {n: 0.0 for n in world.nic_ids}
+    nic_silent: set[str] = set()
+    faults_seen: list[dict] = []
+    link_was_ok = True
+    wp = 0
+    phase, target, gstate = "explore", None, GuideState()
+    track_xy: list[tuple[float, float, float, float]] = []  # t, n, e, alt
+    next_decide = 0.0
+    max_targets = sc.search.max_targets
+    mav_faults = [f for f in sc.faults if f.kind == "mavlink-loss"]
+    end_reason = "duration"
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=int(sc.meta.duration_s), unit="sim s", file=sys.stderr, leave=False,
+                   desc=f"mission {sc.meta.name}")
+    last_bar = 0
+    try:
+        while True:
+            t = veh.now()
+            rel_t = t - t0
+            if rel_t >= sc.meta.duration_s:
+                break
+            tw = time.perf_counter()
+            pos_true, rot_true = veh.truth_pose()
+            caps = world.step(rel_t, rel_t + tick_s, Pose(pos_true, rot_true))
+            tw = timer.add("radio world", tw)
+            rep = veh.reported()
+            snaps = []
+            for cap in caps:
+                try:
+                    fr = parse_frame(cap.data)
+                except MalformedFrame:
+                    counters["malformed"] += 1
+                    continue
+                counters["frames"] += 1
+                nic_last[cap.nic] = cap.t_s
+                if fr.ta is not None and fr.ta not in first_heard:
+                    first_heard[fr.ta] = cap.t_s
+                for proof in tracker.push(cap.t_s, fr):
+                    if proof.sta not in registry.proven:
+                        registry.prove(proof.sta, proof.ssid, "m2-mic", cap.t_s, proof.bssid)
+                        tracks[proof.sta] = Track(proof.sta, proof.ssid.decode(), cap.t_s,
+                                                  first_heard.get(proof.sta, cap.t_s))
+                        log.write("proven", cap.t_s, mac=mac_str(proof.sta), ssid=proof.ssid.decode(),
+                                  bssid=mac_str(proof.bssid), method="m2-mic")
+                if fr.ta in registry.proven or fr.eapol is not None:
+                    ring.write(cap.nic, cap.t_s, cap.data)
+                    registry.heard(fr.ta, cap.t_s)
+                snaps += agg.push(cap.nic, cap.t_s, fr)
+            snaps += agg.flush(rel_t + tick_s)
+            tw = timer.add("parse + handshake + aggregate", tw)
+            # NIC health: every monitor hears its own AP's beacons at 10 Hz; nothing for 2 s = a silent NIC
+            for nic, last in nic_last.items():
+                if rel_t - last > 2.0 and nic not in nic_silent:
+                    nic_silent.add(nic)
+                    log.write("fault", rel_t, what=f"NIC {nic} silent since {last:.1f} s; snapshots continue "
+                              "from the other NICs")
+                    faults_seen.append({"t_s": round(rel_t, 2), "what": f"nic {nic} silent"})
+                elif nic in nic_silent and rel_t - last < 1.0:
+                    nic_silent.discard(nic)
+                    log.write("recovered", rel_t, what=f"NIC {nic} reports frames again")
+            if counters["malformed"] and counters["malformed"] != counters.get("_malformed_logged", 0):
+                log.write("fault", rel_t, what=f"{counters['malformed'] - counters.get('_malformed_logged', 0)} "
+                          "malformed frames rejected (counted, loop continues)")
+                if not counters.get("_malformed_logged"):
+                    faults_seen.append({"t_s": rel_t, "what": "malformed frames"})
+                counters["_malformed_logged"] = counters["malformed"]
+            # estimates
+            if snaps and rep.pos_ned is not None:
+                tt = np.array([s.t_s for s in snaps])
+                rss = np.stack([s.rss_dbm for s in snaps])
+                rots = np.repeat(rep.rotation[None], len(snaps), axis=0)
+                ests = estimator.world(tt, rss, rots)
+                tw = timer.add("estimator", tw)
+                speed_now = float(np.linalg.norm(rep.vel_ned[:2]))
+                per_target = defaultdict(list)
+                for e in ests:
+                    s = snaps[e.k]
+                    tr = tracks.get(s.ta)
+                    if tr is None:
+                        continue
+                    tr.snapshots += 1
+                    per_target[s.ta].append(e)
+                    slog.write("snapshot", e.t_s, tick_t_s=round(rel_t, 4), ta=mac_str(s.ta), seq=s.seq,
+                               rss_dbm=[None if v != v else float(v) for v in s.rss_dbm],
+                               rotation=np.round(rep.rotation, 6).ravel().tolist(),
+                               pos_ned=np.round(rep.pos_ned, 3).tolist(), speed_ms=speed_now)
+                for ta, lst in per_target.items():
+                    fusion.update(ta, sorted(lst, key=lambda x: x.t_s), speed_now)
+                tw = timer.add("fusion", tw)
+            # link health and injected MAVLink loss
+            for f in mav_faults:
+                if f.start_s <= rel_t < f.start_s + tick_s and veh.drop_link(f.duration_s):
+                    log.write("fault-injected", rel_t, what=f"MAVLink link dropped for {f.duration_s:g} s")
+            ok = veh.link_ok()
+            if ok != link_was_ok:
+                log.write("fault" if not ok else "recovered", rel_t,
+                          what="MAVLink link lost: holding decisions, vehicle failsafe applies" if not ok
+                          else "MAVLink link back: commanding resumes")
+                if not ok:
+                    faults_seen.append({"t_s": rel_t, "what": "mavlink link lost"})
+                link_was_ok = ok
+            # decisions
+            if rel_t >= next_decide and rep.pos_ned is not None and ok:
+                next_decide = rel_t + decide_s
+                pos = rep.pos_ned
+                track_xy.append((rel_t, float(pos[0]), float(pos[1]), float(-pos[2])))
+                if phase == "explore":
+                    cands = [m for m, tr in tracks.items() if tr.located_s is None and rel_t >= tr.lost_until_s
+                             and m in fusion.latest and max_targets != -1]
+                    if cands and sc.search.guided:
+                        target = min(cands, key=lambda m: tracks[m].proven_s)
+                        phase, gstate = "guide", GuideState()
+                        log.write("phase", rel_t, phase="guide", target=mac_str(target))
+                if phase == "guide":
+                    est = fusion.latest.get(target)
+                    gstate, cmd = guide_step(gstate, est, rel_t, pos, -sc.area.terrain_height_m, gp)
+                    if est is not None:
+                        tracks[target].estimates.append((rel_t, float(pos[0]), float(pos[1]), est.bearing_rad,
+                                                         est.el_rad, est.quality))
+                else:
+                    cmd = None
+                    while wp < len(plan) and np.linalg.norm(plan[wp][:2] - pos[:2]) < 3.0:
+                        wp += 1
+                    if wp >= len(plan):
+                        end_reason = "plan complete"
+                        log.write("phase", rel_t, phase="plan complete")
+                        break
+                    v = survey_velocity(pos, plan[wp], sc.drone.speed_ms)
+                    cmd = Command("velocity", tuple(float(x) for x in v), reason=f"survey waypoint {wp}")
+                    for m, tr in tracks.items():
+                        est = fusion.latest.get(m)
+                        if est is not None and tr.located_s is None and rel_t - est.t_s < decide_s:
+                            tr.estimates.append((rel_t, float(pos[0]), float(pos[1]), est.bearing_rad, est.el_rad,
+                                                 est.quality))
+                dlog.write("decision", rel_t, phase=phase, target=mac_str(target) if phase == "guide" else None,
+                           pos_ned=np.round(pos, 3).tolist(), kind=cmd.kind, vel_ned_ms=list(cmd.vel_ned_ms),
+                           target_ned_m=cmd.target_ned_m, reason=cmd.reason, wp=wp)
+                if cmd.kind in ("velocity", "hold"):
+                    veh.velocity(np.array(cmd.vel_ned_ms))
+                elif cmd.kind == "located":
+                    tr = tracks[target]
+                    tr.located_s, tr.located_ned, tr.uncertainty_m = rel_t, cmd.target_ned_m, cmd.uncertainty_m
+                    lat, lon, _ = veh.center.from_ned(cmd.target_ned_m[0], cmd.target_ned_m[1], 0.0)
+                    veh.report(float(lat), float(lon), float(cmd.uncertainty_m), len([1 for x in tracks.values()
+                                                                                      if x.located_s is not None]))
+                    log.write("located", rel_t, mac=mac_str(target), lat_deg=float(lat), lon_deg=float(lon),
+                              uncertainty_m=cmd.uncertainty_m)
+                    veh.velocity(np.zeros(3))
+                    phase, target = "explore", None
+                    n_loc = sum(1 for x in tracks.values() if x.located_s is not None)
+                    if max_targets and n_loc >= max_targets:
+                        end_reason = f"{n_loc} target(s) located"
+                        break
+                elif cmd.kind == "lost":
+                    tracks[target].lost_until_s = rel_t + 60.0
+                    fusion.reset(target)
+                    log.write("phase", rel_t, phase="explore", why=f"target {mac_str(target)} lost: {cmd.reason}")
+                    phase, target = "explore", None
+            # truth for scoring only: when did each victim come into working range?
+            for st in world.stations:
+                if st.victim and st.name not in truth_in_range:
+                    base, _ = world._link_db(st)
+                    if float(np.max(base)) >= sc.radio.sensitivity_dbm:
+                        truth_in_range[st.name] = rel_t
+            tw = time.perf_counter()
+            veh.advance(tick_s)
+            tw = timer.add("vehicle + MAVLink", tw)
+            if speed:
+                lag = (veh.now() - t0) / speed - (time.perf_counter() - wall_loop0)
+                if lag > 0:
+                    time.sleep(lag)
+            if bar is not None and int(rel_t) > last_bar:
+                bar.update(int(rel_t) - last_bar)
+                last_bar = int(rel_t)
+    finally:
+        if bar is not None:
+            bar.close()
+        sim_s = veh.now() - t0
+        try:
+            veh.finish()
+        except Exception:  # noqa: BLE001
+            pass
+        ring.close()
+
+    wall_s = time.perf_counter() - wall0
+    targets = _score(sc, world, tracks, first_heard, truth_in_range, veh.center, 0.0)
+    loop_s = sum(v for k, v in timer.s.items() if k != "startup")
+    result = {
+        "scenario": sc.meta.name, "seed": seed, "vehicle": vehicle, "beam": beam_desc,
+        "sim_seconds": round(sim_s, 3), "wall_seconds": round(wall_s, 3),
+        "speedup": round(sim_s / max(loop_s, 1e-9), 1), "end": end_reason,
+        "targets": targets,
+        "discovered": sum(1 for x in targets if x["proven"] and x["victim"]),
+        "located": sum(1 for x in targets if x["located_s"] is not None and x["victim"]),
+        "victims": len(sc.victims),
+        "false_targets": sum(1 for x in targets if x["proven"] and not x["victim"]),
+        "counters": {"frames": counters["frames"], "malformed": counters["malformed"], **world.counters,
+                     "aggregator": dict(agg.counters), "handshake": dict(tracker.counters)},
+        "faults": faults_seen,
+        "time_s": {k: round(v, 3) for k, v in timer.s.items()},
+        "out": str(out),
+    }
+    for st in world.stations:  # simulation truth, for the timeline and for debugging (never used to decide)
+        log.write("truth", sim_s, name=st.name, victim=st.victim, mac=mac_str(st.mac),
+                  pos_ned=np.round(st.pos_ned, 2).tolist(), events=[(round(a, 2), b) for a, b in st.events])
+    log.write("end", sim_s, reason=end_reason, discovered=result["discovered"], located=result["located"],
+              counters=result["counters"])
+    log.close()
+    dlog.close()
+    slog.close()
+    from wi2sar.mission.report import write_outputs
+
+    write_outputs(out, sc, plan, track_xy, tracks, targets, world, veh.center, result, pictures=write_pictures)
+    return result
+
+
+def _score(sc, world, tracks, first_heard, in_range, center, t0) -> list[dict]:
+    from wi2sar.runtime.frame import mac_str
+
+    out = []
+    victims = {st.mac: st for st in world.stations if st.victim}
+    for st in victims.values():
+        tr = tracks.get(st.mac)
+        d = {"id": st.name, "mac": mac_str(st.mac), "victim": True, "proven": tr is not None,
+             "first_heard_s": _r(first_heard[st.mac] - t0) if st.mac in first_heard else None,
+             "proven_s": _r(tr.proven_s) if tr else None,
+             "in_range_s": _r(in_range.get(st.name)),
+             "discovery_latency_s": _r(tr.proven_s - in_range[st.name]) if tr and st.name in in_range else None,
+             "located_s": None, "lat": None, "lon": None, "error_m": None, "uncertainty_m": None,
+             "snapshots": tr.snapshots if tr else 0}
+        if tr is not None and tr.located_ned is not None:
+            lat, lon, _ = center.from_ned(tr.located_ned[0], tr.located_ned[1], 0.0)
+            err = float(np.hypot(tr.located_ned[0] - st.pos_ned[0], tr.located_ned[1] - st.pos_ned[1]))
+            d.update(located_s=_r(tr.located_s), lat=float(lat), lon=float(lon), error_m=_r(err),
+                     uncertainty_m=_r(tr.uncertainty_m))
+        out.append(d)
+    for mac, tr in tracks.items():  # proven but not a victim: must never happen (bystanders cannot prove)
+        if mac not in victims:
+            out.append({"id": "unknown", "mac": mac_str(mac), "victim": False, "proven": True,
+                        "first_heard_s": _r(tr.first_heard_s), "proven_s": _r(tr.proven_s), "in_range_s": None,
+                        "discovery_latency_s": None, "located_s": _r(tr.located_s), "lat": None, "lon": None,
+                        "error_m": None, "uncertainty_m": None, "snapshots": tr.snapshots})
+    return out
+
+
+def _r(x, nd: int = 2):
+    return None if x is None else round(float(x), nd)
+
+
+def default_out(sc: Scenario, seed: int) -> Path:
+    return Path(os.getcwd()) / "missions" / f"{sc.meta.name}-seed{seed}"
+
+
+__all__ = ["run_mission", "Track", "JsonLog"]

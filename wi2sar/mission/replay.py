@@ -1,0 +1,118 @@
+"""``wi2sar mission --replay DIR``: re-run a mission's decisions from its logs, without radio or vehicle.
+
+Reads the last run of ``mission.jsonl`` (start: plan, guidance parameters, layout/template), every logged
+snapshot (RSS, reported attitude and position, the tick it was processed in) and every logged decision;
+recomputes estimator -> fusion -> decision at each logged decision time with the same code, and compares
+the command (kind, velocity, located point) with what was logged.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from wi2sar.errors import UserError
+
+
+def _lines(path: Path) -> list[dict]:
+    if not path.is_file():
+        raise UserError(f"--replay: {path} not found (expected a mission output folder)")
+    return [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
+
+
+def _last_run(rows: list[dict]) -> list[dict]:
+    starts = [k for k, r in enumerate(rows) if r.get("event") == "start"]
+    return rows[starts[-1]:] if starts else rows
+
+
+def replay(out_dir: str | Path) -> dict:
+    from wi2sar.array import load_layout
+    from wi2sar.mission.estimation import Estimator, Fusion, analytic_template
+    from wi2sar.mission.guide import GuideParams, GuideState, guide_step, survey_velocity
+    from wi2sar.runtime.frame import mac_bytes
+    from wi2sar.template.format import load_template
+
+    d = Path(out_dir)
+    events = _last_run(_lines(d / "mission.jsonl"))
+    start = events[0]
+    if start.get("event") != "start" or "plan_ned" not in start:
+        raise UserError(f"{d / 'mission.jsonl'}: no 'start' event with the plan (not a wi2sar mission log)")
+    n_runs = sum(1 for r in _lines(d / "mission.jsonl") if r.get("event") == "start")
+    snaps = _lines(d / "snapshots.jsonl")
+    decs = _lines(d / "decisions.jsonl")
+    if n_runs > 1:  # logs are append-only: keep the last run (times restart at 0)
+        snaps = _tail_after_reset(snaps)
+        decs = _tail_after_reset(decs)
+    layout = load_layout(start["layout"])
+    tpl_path = start.get("template") or ""
+    template = load_template(tpl_path) if tpl_path and Path(tpl_path).is_file() else analytic_template()
+    est = Estimator(template, layout)
+    fusion = Fusion()
+    gp = GuideParams(**start["guide"])
+    plan = np.array(start["plan_ned"], float)
+    ground = float(start.get("ground_down_m", 0.0))
+    by_tick = defaultdict(list)
+    for s in snaps:
+        by_tick[s["tick_t_s"]].append(s)
+    ticks = sorted(by_tick)
+    ti = 0
+    gstate, target = GuideState(), None
+    matched, mismatches, located = 0, [], []
+    for dec in decs:
+        t = dec["t_s"]
+        while ti < len(ticks) and ticks[ti] <= t + 1e-9:
+            group = by_tick[ticks[ti]]
+            ti += 1
+            rss = np.array([[np.nan if v is None else v for v in s["rss_dbm"]] for s in group], float)
+            rots = np.array([s["rotation"] for s in group], float).reshape(-1, 3, 3)
+            ests = est.world(np.array([s["t_s"] for s in group]), rss, rots)
+            per = defaultdict(list)
+            for e in ests:
+                per[group[e.k]["ta"]].append(e)
+            for ta, lst in per.items():
+                fusion.update(mac_bytes(ta), sorted(lst, key=lambda x: x.t_s), group[0].get("speed_ms", 0.0))
+        pos = np.array(dec["pos_ned"], float)
+        if dec["phase"] == "guide":
+            tgt = mac_bytes(dec["target"])
+            if tgt != target:
+                target, gstate = tgt, GuideState()
+            gstate, cmd = guide_step(gstate, fusion.latest.get(tgt), t, pos, ground, gp)
+            kind, vel, point = cmd.kind, np.array(cmd.vel_ned_ms), cmd.target_ned_m
+            if kind == "lost":
+                fusion.reset(tgt)
+            if kind in ("located", "lost"):
+                target = None
+        else:
+            wp = int(dec["wp"])
+            vel = survey_velocity(pos, plan[min(wp, len(plan) - 1)], float(start["speed_ms"]))
+            kind, point = "velocity", None
+        ok = kind == dec["kind"] and np.allclose(vel, dec["vel_ned_ms"], atol=2e-2)
+        if point is not None or dec.get("target_ned_m") is not None:
+            ok = ok and point is not None and dec.get("target_ned_m") is not None and \
+                math.dist(point[:2], dec["target_ned_m"][:2]) < 0.5
+        if kind == "located" and point is not None:
+            located.append({"t_s": t, "target": dec["target"], "ned_m": [round(x, 2) for x in point]})
+        if ok:
+            matched += 1
+        elif len(mismatches) < 5:
+            mismatches.append({"t_s": t, "logged": dec["kind"], "replayed": kind,
+                               "logged_vel": dec["vel_ned_ms"], "replayed_vel": np.round(vel, 3).tolist()})
+    return {"replay": str(d), "scenario": start.get("scenario"), "decisions": len(decs), "matched": matched,
+            "mismatched": len(decs) - matched, "first_mismatches": mismatches, "located": located,
+            "snapshots": len(snaps)}
+
+
+def _tail_after_reset(rows: list[dict]) -> list[dict]:
+    """Rows of the last run in an appended log: after the last point where time went backwards."""
+    cut = 0
+    for k in range(1, len(rows)):
+        if rows[k]["t_s"] < rows[k - 1]["t_s"] - 1.0:
+            cut = k
+    return rows[cut:]
+
+
+__all__ = ["replay"]
