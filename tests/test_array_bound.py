@@ -6,8 +6,14 @@ import pytest
 
 from wi2sar.array.ambiguity import ambiguity, far_mask, signatures
 from wi2sar.array.beam import gaussian_gain_fn, template_gain_fn
-from wi2sar.array.bound import (bound_map, fisher_offset_eliminated, hemisphere_grid, rms_bound, tangent_basis,
-                                tangent_gradients)
+from wi2sar.array.bound import (
+    bound_map,
+    fisher_offset_eliminated,
+    hemisphere_grid,
+    rms_bound,
+    tangent_basis,
+    tangent_gradients,
+)
 from wi2sar.frames import dir_from_azel
 from wi2sar.template.format import Template
 

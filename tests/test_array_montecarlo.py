@@ -8,7 +8,6 @@ import textwrap
 
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from wi2sar.array.beam import gaussian_gain_fn
 from wi2sar.array.bound import hemisphere_grid

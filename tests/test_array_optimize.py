@@ -9,8 +9,15 @@ import pytest
 
 from wi2sar.array import load_layout
 from wi2sar.array.beam import gaussian_gain_fn
-from wi2sar.array.optimize import (Constraints, Objective, assign_nics, check_layout, constraints_for,
-                                   element_spacing_deg, optimize_layout)
+from wi2sar.array.optimize import (
+    Constraints,
+    Objective,
+    assign_nics,
+    check_layout,
+    constraints_for,
+    element_spacing_deg,
+    optimize_layout,
+)
 from wi2sar.errors import UserError
 from wi2sar.spec import load_lens
 
@@ -83,3 +90,30 @@ def test_cli_layout_optimize(root, tmp_path):
     bad = subprocess.run(cmd[:8] + ["gaussian:abc", "--antennas", "4", "--out", str(out)], capture_output=True,
                          text=True, timeout=120)
     assert bad.returncode == 2 and "gaussian:HPBW_DEG" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_joint_lens_parameter_widens_a_too_narrow_beam(spec):
+    # A 25-deg beam leaves most of the hemisphere unobservable (notes/optics.md); with the beamwidth as a
+    # lens parameter the optimiser must widen it while it moves the antennas.
+    import jax.numpy as jnp
+
+    from wi2sar.array.beam import ModelBeam, gaussian_db
+
+    def pattern(p, theta):
+        return gaussian_db(theta, jnp.radians(p["hpbw_deg"]), -30.0)
+
+    model = ModelBeam(pattern, {"hpbw_deg": 25.0}, {"hpbw_deg": (15.0, 120.0)})
+    layout, rep = optimize_layout(spec, None, 6, steps=60, objective=SMALL, model=model, progress=False)
+    assert rep["lens_params"]["hpbw_deg"] > 35.0
+    assert rep["after"]["objective_bound_deg"] < 0.7 * rep["before"]["objective_bound_deg"]
+    assert rep["after"]["constraints"]["ok"]
+
+
+@pytest.mark.slow
+def test_joint_optimisation_through_the_optics_model(spec):
+    from wi2sar.array.beam import optics_model_beam
+
+    layout, rep = optimize_layout(spec, None, 4, steps=8, objective=SMALL, model=optics_model_beam(spec),
+                                  progress=False)
+    assert rep["loss_last"] < rep["loss_first"]
+    assert set(rep["lens_params"]) == {"contrast_scale", "element_exponent"}

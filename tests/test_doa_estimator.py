@@ -19,7 +19,8 @@ B = 24  # one batch size throughout: one compilation per table shape
 
 def _tpl():
     th = np.arange(0, 181.0)
-    return Template(th, np.array([0.0]), (-14.0 * (1 - np.cos(np.radians(th))) - 4.0 * np.sin(np.radians(th)) ** 2)[None])
+    t = np.radians(th)
+    return Template(th, np.array([0.0]), (-14.0 * (1 - np.cos(t)) - 4.0 * np.sin(t) ** 2)[None])
 
 
 def _layout():

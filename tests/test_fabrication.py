@@ -198,7 +198,7 @@ def test_user_lens_other_radius_cell_floor_band_without_skin(tmp_path):
 
 # --- bad input ---------------------------------------------------------------------------------------------
 def test_resolution_too_coarse_for_the_walls_is_refused(tmp_path):
-    spec = parse_lens(small_spec(fabrication={"cell_m": 0.010}))
+    spec = parse_lens(small_spec(lens={"radius_m": 0.04}, fabrication={"cell_m": 0.010}))
     with pytest.raises(UserError, match="resolution 2 mm is too coarse for the thinnest wall"):
         build_lens_mesh(spec, tmp_path / "x.stl", resolution_mm=2.0, progress=False)
     with pytest.raises(UserError, match="quarter of the 10 mm gyroid cell"):

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from vehicle_double import VehicleDouble, airborne
 
+from wi2sar import frames
 from wi2sar.flight.link import MASK_POSITION, MASK_VELOCITY, LinkError
 from wi2sar.flight.mission_item import MissionItem
 from wi2sar.flight.safety import SafetyLimits
@@ -153,9 +154,11 @@ def test_pilot_mode_change_is_an_override_until_reengaged(double):
     double.advance(link, 1.5)
     assert link.safety_action == "override"
     assert not link.send_velocity_ned(1.0, 0.0, 0.0)
+    double.advance(link, 5.0)
+    assert link.safety_action == "override"  # stays disengaged: nobody re-engaged it
     link.set_mode("GUIDED")  # the operator re-engages the companion
-    assert link.safety_action == "ok" or link.poll() is not None
     double.advance(link, 0.5)
+    assert link.safety_action == "ok" and link.may_command
     assert link.send_velocity_ned(1.0, 0.0, 0.0)
 
 
@@ -188,7 +191,6 @@ def test_udp_transport():
 
 
 def test_threaded_server_at_speedup_and_world_direction_from_paired_attitude():
-    from wi2sar import frames
     from wi2sar.flight.link import AutopilotLink
     from wi2sar.sim.mavlink_server import VehicleServer
 
@@ -203,18 +205,22 @@ def test_threaded_server_at_speedup_and_world_direction_from_paired_attitude():
         link.arm()
         link.takeoff(10.0)
         link.wait_altitude(10.0, 10.0)
-        link.send_velocity_ned(0.0, 6.0, 0.0)  # east: accelerates, rolls right
-        t_end = link.clock() + 0.6
+        link.stream_velocity(0.0, 6.0, 0.0, hold_s=30.0)  # east, steady speed
+        t_end = link.clock() + 8.0
         while link.clock() < t_end:
             link.poll()
-        tr = srv.truth()
-        tb = link.boot_ms_at(link.clock())
-        assert tb is not None and abs(tb - tr.time_boot_ms) < 200
+        with srv.lock:  # the vehicle's clock stands still while we compare
+            link.poll()
+            tr = srv.vehicle.truth()
+            tb = link.boot_ms_at(link.clock())
+        assert tb is not None and abs(tb - tr.time_boot_ms) < 500
+        assert tr.pitch_rad < -math.radians(3.0)  # it faces its travel (WP_YAW_BEHAVIOR): nose down into the drag
         # the phone straight below the lens, seen through the paired attitude, is not straight below in the world
-        got = link.to_world(0.0, math.pi / 2, tr.time_boot_ms, max_dt_ms=500)
+        got = link.to_world(0.0, math.pi / 2, tr.time_boot_ms, max_dt_ms=2000)
         assert got is not None
         truth_b, truth_el = frames.body_to_world(0.0, math.pi / 2, frames.rotation_from_quaternion(tr.quat_wxyz))
-        assert math.degrees(abs(got[1] - float(truth_el))) < 3.0
+        assert math.degrees(abs(got[1] - float(truth_el))) < 1.0
+        assert math.degrees(abs(got[0] - float(truth_b))) < 2.0
         assert got[1] < math.radians(88.0)
     finally:
         srv.close()
@@ -243,3 +249,48 @@ def test_vehicle_gcs_failsafe_on_link_loss():
         assert link.safety_action == "override"  # the companion sees someone else took over, stops commanding
     finally:
         d.close()
+
+
+def test_wind_tilts_the_hover_and_gps_error_separates_report_from_truth():
+    d = VehicleDouble(wind_ned_ms=(0.0, 8.0, 0.0), gps_error_m=2.0, seed=3)
+    try:
+        link = airborne(d)
+        d.advance(link, 5.0)
+        tr = d.vehicle.truth()
+        assert np.linalg.norm(tr.vel_ned_ms) < 0.1  # holding position...
+        # ...leaning west into an east-going wind (body -z has a westward component: thrust points upwind)
+        R = np.asarray(frames.rotation_from_quaternion(tr.quat_wxyz))
+        thrust_dir = -R[:, 2]  # body up, NED
+        west_lean_deg = math.degrees(math.atan2(-thrust_dir[1], -thrust_dir[2]))
+        assert west_lean_deg == pytest.approx(math.degrees(math.atan(0.03 * 8.0 ** 2 / 9.80665)), abs=0.5)
+        err = np.linalg.norm(link.position_ned()[:2] - tr.pos_ned_m[:2])
+        assert 0.05 < err < 10.0
+    finally:
+        d.close()
+
+
+def test_garbage_both_ways_is_counted_and_survived(double):
+    link = airborne(double)
+    double.server.inject_garbage(4096)
+    link.master.write(bytes(range(256)) * 8)  # and garbage at the vehicle
+    double.advance(link, 2.0)
+    assert link.counters["bad_messages"] > 0 and double.server.bad_packets > 0  # seen and counted
+    assert link.telemetry.mode == "GUIDED" and link.safety_action == "ok"
+    assert link.send_velocity_ned(1.0, 0.0, 0.0)
+    double.advance(link, 2.0)
+    assert double.vehicle.vel[0] > 0.5  # commands still get through after the garbage
+
+
+def test_vehicle_cancels_an_upload_nobody_finishes(double):
+    from wi2sar.flight.link import mavlink
+
+    link = double.connect()
+    m = link.master
+    m.mav.mission_count_send(m.target_system, m.target_component, 3, 0)
+    acks = []
+    for _ in range(100):
+        double.server.advance(0.1)
+        acks += [x for x in link.poll() if x.get_type() == "MISSION_ACK"]
+    assert double.server.sent.get("MISSION_REQUEST", 0) + double.server.sent.get("MISSION_REQUEST_INT", 0) >= 5
+    assert acks and acks[-1].type == mavlink.MAV_MISSION_OPERATION_CANCELLED
+    assert double.vehicle.mission == []

@@ -68,3 +68,34 @@ def test_cli_fly_unreachable_vehicle_is_one_line(tmp_path, capsys, conn):
     assert main(["fly", "survey", "--vehicle", conn, "--plan", str(p), "--connect-timeout-s", "2"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert "error" in err[-1] and conn in err[-1]
+
+
+def test_interrupt_survey_for_guided_search_then_resume_auto():
+    plan = survey_plan(HOME[0], HOME[1], width_m=120.0, height_m=80.0, spacing_m=40.0, alt_m=20.0, speed_ms=8.0)
+    items = mission_items(plan)
+    d = VehicleDouble()
+    try:
+        link = d.connect()
+        link.request_streams()
+        link.wait_ready(30.0)
+        link.upload_mission(items)
+        link.set_mode("GUIDED")
+        link.arm()
+        link.takeoff(20.0)
+        link.wait_altitude(20.0, 60.0)
+        link.set_mode("AUTO")
+        d.advance(link, 15.0)
+        seq = link.telemetry.mission_seq
+        assert seq >= 3
+        link.set_mode("GUIDED")  # a phone answered: guided search takes over, AUTO stops at the stopping point
+        for _ in range(10):
+            assert link.send_velocity_ned(0.0, -2.0, 0.0)
+            d.advance(link, 0.5)
+        assert d.vehicle.mode == "GUIDED" and d.vehicle.mission_seq == seq
+        link.set_current_item(seq)  # exploration resumes where it was interrupted
+        link.set_mode("AUTO")
+        link.wait_landed(600.0)
+        assert d.vehicle.mission_seq == len(items) - 1 and not d.vehicle.armed
+        assert seq in d.vehicle.mission_reached and len(items) - 2 in d.vehicle.mission_reached
+    finally:
+        d.close()

@@ -103,3 +103,18 @@ def test_any_convex_area_is_covered(pts, spacing, sweep):
     area = np.asarray(hull.exterior.coords)[:-1]
     cov = coverage.lawnmower(area, spacing, sweep)
     assert coverage.max_gap_m(area, cov.legs_ne_m, n_samples=600) <= spacing / 2 + 1e-6
+
+
+def test_cli_plan_with_kml_polygon(tmp_path, capsys):
+    kml = tmp_path / "area.kml"
+    kml.write_text('<?xml version="1.0"?><kml xmlns="http://www.opengis.net/kml/2.2"><Placemark><Polygon>'
+                   "<outerBoundaryIs><LinearRing><coordinates>8.5440,47.3970,0 8.5480,47.3968,0 8.5490,47.3990,0 "
+                   "8.5445,47.3990,0 8.5440,47.3970,0</coordinates></LinearRing></outerBoundaryIs></Polygon>"
+                   "</Placemark></kml>")
+    out = tmp_path / "p.geojson"
+    assert main(["plan", "survey", "--center", "47.398,8.546", "--polygon", str(kml), "--spacing-m", "40",
+                 "--alt-m", "25", "--speed-ms", "4", "--out", str(out), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    g = json.loads(out.read_text())
+    track = g["features"][1]["geometry"]["coordinates"]
+    assert res["waypoints"] == len(track) == 2 * res["legs"] and res["area_m2"] > 50_000

@@ -26,13 +26,14 @@ def _bh_coefficients(m, x, n_max):
     return a, b
 
 
-@pytest.mark.parametrize("eps", [1.5, 2.0])
-def test_homogeneous_sphere_matches_closed_form_mie(eps):
-    # floor = eps with contrast below it: a homogeneous sphere
-    p = as_arrays(OpticsParams(radius_m=R, freq_hz=F, contrast_scale=0.01, floor=eps))
-    coef = mie_coefficients(p, 25)
-    x = 2 * np.pi * F / 299_792_458.0 * R
-    a, b = _bh_coefficients(np.sqrt(eps), x, 25)
+@pytest.mark.parametrize("eps,wavelengths", [(1.5, 2.87), (2.0, 2.87), (1.5, 4.0), (1.25, 6.0)])
+def test_homogeneous_sphere_matches_closed_form_mie(eps, wavelengths):
+    # floor = eps with contrast below it: a homogeneous sphere; 4 and 6 wavelengths put k R on a zero of sin
+    f = wavelengths * 299_792_458.0 / (2 * R)
+    p = as_arrays(OpticsParams(radius_m=R, freq_hz=f, contrast_scale=0.01, floor=eps))
+    coef = mie_coefficients(p, 30, n_core=480)
+    x = 2 * np.pi * f / 299_792_458.0 * R
+    a, b = _bh_coefficients(np.sqrt(eps), x, 30)
     np.testing.assert_allclose(np.asarray(coef.a), a, atol=2e-6)
     np.testing.assert_allclose(np.asarray(coef.b), b, atol=2e-6)
 

@@ -18,7 +18,7 @@ pytest.importorskip("treams")
 from wi2sar.optics.treams_ref import treams_cuts_db  # noqa: E402
 
 LENSES = sorted((Path(__file__).resolve().parents[1] / "lenses").glob("*.toml"))
-THETA = np.deg2rad(np.arange(0.0, 181.0, 1.0))
+THETA = np.deg2rad(np.arange(0.0, 91.0, 1.5))  # the main lobe and first sidelobes: all HPBW < 90 deg
 _cuts = jax.jit(cuts_db, static_argnums=2)
 
 
@@ -30,7 +30,8 @@ def _figures(g):
 def _check(p: OpticsParams):
     n_max = max(30, n_max_for(p.radius_m, p.freq_hz))  # padded so most cases share one compilation
     model = _figures(_cuts(as_arrays(p), jnp.asarray(THETA), PatternConfig(n_max=n_max, probe="point")))
-    ref = _figures(treams_cuts_db(p, THETA, n_shells=15, lmax=n_max))
+    x = 2 * np.pi * p.freq_hz / 299_792_458.0 * 1.02 * p.radius_m
+    ref = _figures(treams_cuts_db(p, THETA, n_shells=15, lmax=int(x + 4.05 * x ** (1 / 3) + 6)))
     assert abs(model[0] - ref[0]) < 1.5, (model, ref)
     assert abs(model[1] - ref[1]) < 4.0 and abs(model[2] - ref[2]) < 4.0, (model, ref)
     return model, ref

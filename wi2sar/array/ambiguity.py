@@ -45,3 +45,23 @@ def ambiguity(gain_fn: GainFn, look_dirs, u, v, mask, tau: float | None = None):
     zmax = jnp.max(z, axis=-1, keepdims=True)
     lse = zmax[..., 0] + jnp.log(jnp.sum(jnp.exp(z - zmax), axis=-1))
     return tau * (lse - jnp.log(jnp.sum(mask, axis=-1)))
+
+
+def posterior_error(gain_fn: GainFn, look_dirs, u, v, sigma_db: float):
+    """Global (non-local) error surrogate: posterior RMS angle (rad) of a noise-free snapshot, (M,).
+
+    For truth u_m and candidates v_k (a grid covering the search region), the offset-eliminated distance
+    D_mk = min_c |g(u_m) - g(v_k) - c|^2 gives the likelihood exp(-D / (2 sigma^2)) of v_k; the posterior RMS
+    of angle(u_m, v_k) under it is small only when every far candidate is well separated (no ambiguity) and
+    near ones fall off quickly (large Fisher information) -- the smooth counterpart of the ML grid search.
+    """
+    gu = gain_fn(look_dirs, u)
+    gv = gain_fn(look_dirs, v)
+    delta = gu[:, None, :] - gv[None, :, :]  # (M, K, N)
+    delta = delta - jnp.mean(delta, axis=-1, keepdims=True)
+    d2 = jnp.sum(delta * delta, axis=-1)
+    logw = -d2 / (2.0 * sigma_db**2)
+    w = jnp.exp(logw - jnp.max(logw, axis=-1, keepdims=True))
+    cosang = jnp.clip(u @ v.T, -1.0, 1.0)
+    ang2 = 2.0 * (1.0 - cosang)  # chord^2 ~ angle^2, smooth at 0
+    return jnp.sqrt(jnp.sum(w * ang2, axis=-1) / jnp.sum(w, axis=-1))

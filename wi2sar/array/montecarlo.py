@@ -35,13 +35,41 @@ FLIGHT_SUBSET = (Path(__file__).resolve().parents[3] / "shared" / "data" / "wi2s
 
 
 class NoiseModel(NamedTuple):
-    """sigma_db: () pooled dB; margin_db: (S,) samples of (common level c - floor) dB; per_antenna_db: (N,)
-    fitted on the layout of the flights (None where not fitted); source: where the fit came from."""
+    """sigma_db: () pooled scale, dB; margin_db: (S,) samples of (common level c - floor) dB; per_antenna_db: (N,)
+    fitted on the layout of the flights (None where not fitted); source: where the fit came from;
+    nu: Student-t degrees of freedom of the noise (inf: Gaussian)."""
 
     sigma_db: float
     margin_db: np.ndarray
     per_antenna_db: np.ndarray | None = None
     source: str = ""
+    nu: float = float("inf")
+
+    @property
+    def fisher_sigma_db(self) -> float:
+        """Gaussian sigma with the same location Fisher information: sigma sqrt((nu + 3) / (nu + 1))."""
+        return self.sigma_db if not np.isfinite(self.nu) else self.sigma_db * np.sqrt((self.nu + 3) / (self.nu + 1))
+
+
+def replay_noise(gain_fn: GainFn, path: str | Path = FLIGHT_SUBSET) -> NoiseModel:
+    """The replay engineer's flight-fitted noise (:func:`wi2sar.doa.noise.load_noise`: Student-t scale and nu,
+    pooled over antennas) with the margin distribution fitted here against ``gain_fn``."""
+    from wi2sar.doa.noise import load_noise
+
+    nm = load_noise()
+    margins = fit_flight_noise(gain_fn, path).margin_db
+    return NoiseModel(float(nm.sigma_default_db), margins, None, "wi2sar.doa.noise default (flight residuals, "
+                      "Student-t)", float(nm.nu))
+
+
+def replay_profile_template():
+    """The flight-fitted gain profile of :mod:`wi2sar.doa.noise` (pooled layouts) as an axisymmetric Template."""
+    from wi2sar.doa.noise import load_noise
+    from wi2sar.template.format import Template
+
+    prof = load_noise().profile_for("")
+    return Template(np.asarray(prof.theta_deg, float), np.zeros(1), np.asarray(prof.gain_db, float)[None],
+                    {"source": "measured", "provenance": "wi2sar.doa.noise flight-fitted profile (pooled)"})
 
 
 class MCResult(NamedTuple):
@@ -98,10 +126,15 @@ def fit_flight_noise(gain_fn: GainFn, path: str | Path = FLIGHT_SUBSET, min_hear
 
 # --- simulation and estimation kernels (per trial, vmapped; sharded by sharded_map) --------------------------------
 
-def simulate(keys, truth, gains_truth, margin_db, sigma_db):
-    """RSS above floor (dB, floor = 0) and heard mask for trials: keys (T, 2), gains_truth (T, N) -> (T, N) x2."""
+def simulate(keys, truth, gains_truth, margin_db, sigma_db, nu: float = float("inf")):
+    """RSS above floor (dB, floor = 0) and heard mask for trials: keys (T, 2), gains_truth (T, N) -> (T, N) x2.
+
+    Noise: Gaussian (nu = inf) or Student-t with nu degrees of freedom, scale sigma_db."""
     def one(k, g, m):
-        n = jax.random.normal(k, g.shape, g.dtype) * sigma_db
+        if np.isfinite(nu):
+            n = jax.random.t(k, nu, g.shape, g.dtype) * sigma_db
+        else:
+            n = jax.random.normal(k, g.shape, g.dtype) * sigma_db
         y = g + m + n
         return y, y > 0.0
 
@@ -126,9 +159,9 @@ def ml_grid_estimate(y, heard, g_cand, w):
     return jnp.argmin(cost, axis=-1)
 
 
-def _mc_kernel(keys, truth, margin, look, cands, sigma, gain_fn):
+def _mc_kernel(keys, truth, margin, look, cands, sigma, gain_fn, nu=float("inf")):
     g_t = gain_fn(look, truth)
-    y, heard = simulate(keys, truth, g_t, margin, sigma)
+    y, heard = simulate(keys, truth, g_t, margin, sigma, nu)
     g_c = gain_fn(look, cands)
     w = jnp.full(look.shape[0], 1.0 / sigma**2, y.dtype)
     idx = ml_grid_estimate(y, heard.astype(y.dtype), g_c, w)
@@ -169,8 +202,8 @@ def run_mc(gain_fn: GainFn, look_dirs, noise: NoiseModel, n_trials: int = 4000, 
     gfn = lambda d, u: gain_fn(d, u) - peak  # noqa: E731
 
     def kernel(k, tr, m, look, cands, sigma):
-        est, err, heard = _mc_kernel(k, tr, m, look, cands, sigma, gfn)
-        y, hd = simulate(k, tr, gfn(look, tr), m, sigma)
+        est, err, heard = _mc_kernel(k, tr, m, look, cands, sigma, gfn, noise.nu)
+        y, hd = simulate(k, tr, gfn(look, tr), m, sigma, noise.nu)
         return est, err, heard, y, hd
 
     outs = []

@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from wi2sar.array.ambiguity import ambiguity, far_mask
+from wi2sar.array.ambiguity import ambiguity, far_mask, posterior_error
 from wi2sar.array.beam import GainFn, ModelBeam, model_gain_fn, template_gain_fn
 from wi2sar.array.bound import aggregate_rad, bound_map, hemisphere_grid, summary_deg
 from wi2sar.array.layout import Layout
@@ -75,6 +75,7 @@ class Objective:
     n_dirs: int = 400
     n_truth_amb: int = 150
     n_cand_amb: int = 500
+    global_weight: float = 0.0  # weight of the posterior-RMS (global error) term, deg per deg
 
 
 @dataclass
@@ -222,9 +223,11 @@ def make_loss(problem: Problem):
         b = bound_map(gfn, d, u, o.sigma_db, prior, o.margin_db).bound_rad
         bound_deg = jnp.degrees(aggregate_rad(b, o.power))
         amb = jnp.mean(ambiguity(gfn, d, ua, va, mask, o.tau)) if o.ambiguity_weight_deg else jnp.zeros(())
+        glob = (jnp.degrees(jnp.sqrt(jnp.mean(posterior_error(gfn, d, ua, va, o.sigma_db) ** 2)))
+                if o.global_weight else jnp.zeros(()))
         pen = spacing_penalty(d, c.min_spacing_deg)
-        total = bound_deg + o.ambiguity_weight_deg * amb + penalty_weight * pen
-        return total, {"bound_deg": bound_deg, "ambiguity": amb, "spacing_penalty": pen}
+        total = bound_deg + o.ambiguity_weight_deg * amb + o.global_weight * glob + penalty_weight * pen
+        return total, {"bound_deg": bound_deg, "ambiguity": amb, "global_deg": glob, "spacing_penalty": pen}
 
     return loss
 
@@ -239,12 +242,14 @@ def evaluate(problem: Problem, look_dirs_body, lens=None, n_dirs: int = 900) -> 
     def core(d, lens):
         gfn = lambda dd, uu: problem.gain(lens, dd, uu)  # noqa: E731
         b = bound_map(gfn, d, u, o.sigma_db, np.radians(o.prior_deg), o.margin_db).bound_rad
-        return b, ambiguity(gfn, d, ua, va, mask)
+        pe = posterior_error(gfn, d, ua, hemisphere_grid(600), o.sigma_db)
+        return b, ambiguity(gfn, d, ua, va, mask), pe
 
-    b, a = core(jnp.asarray(look_dirs_body), lens)
+    b, a, pe = core(jnp.asarray(look_dirs_body), lens)
     a = np.asarray(a)
     return {"bound": summary_deg(b), "objective_bound_deg": float(np.degrees(aggregate_rad(b, o.power))),
             "ambiguity_mean": float(a.mean()), "ambiguity_p90": float(np.percentile(a, 90)),
+            "posterior_rms_deg": float(np.degrees(np.sqrt(np.mean(np.asarray(pe) ** 2)))),
             "constraints": check_layout(np.asarray(look_dirs_body), problem.constraints)}
 
 

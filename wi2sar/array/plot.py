@@ -49,15 +49,17 @@ def plot_layouts(path: str | Path, problem, layouts: dict, lens: dict | None = N
     for r, (title, (dirs, _, b)) in enumerate(maps.items()):
         az, el = (np.degrees(a) for a in azel_from_dir(dirs))
         ax = axes[r, 0]
-        ax.axhspan(c.el_max_deg, 90, color="0.85", label="mount keep-out (elements near the top)")
-        ax.axhspan(-90, c.min_el_deg, color="0.92", label="above the horizon limit")
+        ax.axhspan(c.el_max_deg, 90, color="0.85", label="look dirs whose element would sit on the mount")
+        ax.axhspan(-90, c.min_el_deg, color="0.93", label="look dirs above the horizon limit")
+        ax.axhspan(-90, -c.el_max_deg, fill=False, hatch="//", edgecolor="0.5", lw=0,
+                   label="mount keep-out (element sites, top)")
         ax.scatter(az, el, c="C0", s=60, label="look direction d")
         eaz, eel = (np.degrees(a) for a in azel_from_dir(-dirs))
         ax.scatter(eaz, eel, marker="s", facecolors="none", edgecolors="C3", s=50, label="element at -R d")
         ax.set_xlim(0, 360)
         ax.set_ylim(-90, 90)
         ax.set_xlabel("az (deg, CCW from nose)")
-        ax.set_ylabel("el (deg, depression)")
+        ax.set_ylabel("el (deg, depression: +90 down, -90 up)")
         ax.set_title(f"{title}: {len(dirs)} antennas")
         if r == 0:
             ax.legend(fontsize=7, loc="lower right")

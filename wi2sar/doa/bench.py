@@ -4,8 +4,8 @@ plain-NumPy implementation of the same search (:mod:`wi2sar.doa.numpy_ref`) and 
 
 Workload: the paper's 10-antenna layout, the measured chamber template, synthetic snapshots (template
 gains at random lower-hemisphere directions + 2 dB noise). Configuration: 3-deg equal-area grid plus 3
-refinement levels (0.75-deg final patch, then a quadratic-interpolation step): the "1-deg effective resolution" (median error on noiseless
-snapshots is reported to back that).
+refinement levels (0.75-deg final patch, then a quadratic-interpolation step): the "1-deg effective
+resolution" (the error on noiseless snapshots is reported to back that).
 """
 
 from __future__ import annotations
@@ -50,8 +50,9 @@ def run(args) -> dict:
     import jax.numpy as jnp
 
     from wi2sar.array import load_layout
+    from wi2sar.doa import DirectionFinder
     from wi2sar.doa.authors import authors_model, estimate_authors
-    from wi2sar.doa.estimator import build_table, estimate, valid_mask
+    from wi2sar.doa.estimator import build_table, estimate
     from wi2sar.doa.grid import fibonacci_hemisphere
     from wi2sar.doa.numpy_ref import NumpyEstimator
     from wi2sar.frames import dir_from_azel, great_circle_rad
@@ -83,12 +84,12 @@ def run(args) -> dict:
     t = time.perf_counter()
     jax.block_until_ready(estimate(table, jnp.asarray(y[:batch]), jnp.asarray(mask[:batch]), levels=levels))
     compile_batch = time.perf_counter() - t
+    finder = DirectionFinder(tpl, layout, spacing_deg=spacing, levels=levels)
+    finder.estimate(y[0])
     ts = []
     for k in range(n_single):  # numpy in, numpy out: the flight loop's call
         t = time.perf_counter()
-        yk = y[k]
-        e = estimate(table, yk, valid_mask(jnp.asarray(yk)), levels=levels)
-        np.asarray(e.az_rad), np.asarray(e.el_rad), np.asarray(e.peak)
+        finder.estimate(y[k])
         ts.append(time.perf_counter() - t)
     ours_single = _pct(ts)
     yb, mb = jnp.asarray(y[:batch]), jnp.asarray(mask[:batch])

@@ -11,15 +11,15 @@ Since y - ybar sums to zero over the mask, the numerator needs no de-meaned s, a
 
 Search: argmax over a grid table (:mod:`wi2sar.doa.grid`), then coarse-to-fine refinement on the
 continuous template lookup (a pattern search: 3 x 3 tangent-plane patches around the best point, step
-halving each level), so the answer is sub-grid. Scores are pluggable: any ``score(gains (G, N), y (N,), mask (N,)) -> (G,)``, higher is better
-(e.g. the likelihood of :mod:`wi2sar.doa.likelihood`), used for the grid and the refinement alike.
+halving each level, a quadratic-interpolation step at the last), so the answer is sub-grid. Scores are
+pluggable: any ``score(gains (G, N), y (N,), mask (N,)) -> (G,)``, higher is better (e.g. the likelihood
+of :mod:`wi2sar.doa.likelihood`), used for the grid and the refinement alike.
 Batched over any leading shape (targets, snapshots, ...) in one jitted call.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -174,10 +174,24 @@ def _is_correlation(score) -> bool:
     return score is correlation_score
 
 
-def _grid_stage(table: GridTable, y: jax.Array, mask: jax.Array, score: Score, lobe_deg: float):
-    """Grid argmax for one snapshot: (u (3,), peak, second-lobe score)."""
+def power_centroid(table: GridTable, y: jax.Array, mask: jax.Array) -> jax.Array:
+    """Power-weighted mean of the valid antennas' look directions (body frame, z clipped >= 0), (3,)."""
+    top = jnp.max(jnp.where(mask, y, -1e3))
+    w = jnp.where(mask, jnp.exp((jnp.where(mask, y, top) - top) * (np.log(10.0) / 10.0)), 0.0)
+    uf = w @ table.frames[:, 2]
+    uf = uf.at[2].set(jnp.maximum(uf[2], 0.0))
+    return uf / jnp.maximum(jnp.linalg.norm(uf), 1e-9)
+
+
+def _grid_stage(table: GridTable, y: jax.Array, mask: jax.Array, score: Score, lobe_deg: float,
+                cone_deg: float | None = None):
+    """Grid argmax for one snapshot: (u (3,), peak, second-lobe score). cone_deg: search only within that
+    angle of the power centroid of the valid antennas (None: the whole hemisphere)."""
     grid_score = (correlation_score(table.gains, y, mask, table.gains_sq) if _is_correlation(score)
                   else score(table.gains, y, mask))
+    if cone_deg is not None:
+        inside = table.dirs @ power_centroid(table, y, mask) >= np.cos(np.radians(cone_deg))
+        grid_score = jnp.where(inside, grid_score, -jnp.inf)
     g = jnp.argmax(grid_score)
     u = table.dirs[g]
     far = table.dirs @ u < np.cos(np.radians(lobe_deg))
@@ -201,11 +215,7 @@ def _refine_stage(table: GridTable, y: jax.Array, mask: jax.Array, u: jax.Array,
     n = jnp.sum(mask)
     # fewer than 3 antennas: the correlation is undefined/degenerate; fall back to the power-weighted
     # mean of the valid antennas' look directions (1-2 antennas heard: the source is near them)
-    w = jnp.where(mask, jnp.exp((jnp.where(mask, y, -1e3) - jnp.max(jnp.where(mask, y, -1e3))) * 0.2303), 0.0)
-    uf = w @ table.frames[:, 2]
-    uf = uf.at[2].set(jnp.maximum(uf[2], 0.0))
-    uf = uf / jnp.maximum(jnp.linalg.norm(uf), 1e-9)
-    u = jnp.where(n < 3, uf, u)
+    u = jnp.where(n < 3, power_centroid(table, y, mask), u)
     nan = jnp.array(jnp.nan, u.dtype)
     u = jnp.where(n >= 1, u, nan)
     ok = n >= 3
@@ -214,18 +224,19 @@ def _refine_stage(table: GridTable, y: jax.Array, mask: jax.Array, u: jax.Array,
     return Estimate(u, az, el, jnp.where(ok, peak, nan), jnp.where(ok, peak - second, nan), n)
 
 
-@partial(jax.jit, static_argnames=("score", "levels", "lobe_deg"))
-def _single(table, y, mask, score, levels, lobe_deg):
+def _single_core(table, y, mask, score, levels, lobe_deg, cone_deg=None):
     y = y.astype(table.gains.dtype)
-    u, peak, second = _grid_stage(table, y, mask, score, lobe_deg)
+    u, peak, second = _grid_stage(table, y, mask, score, lobe_deg, cone_deg)
     return _refine_stage(table, y, mask, u, peak, second, score, levels)
+
+
+_single = jax.jit(_single_core, static_argnames=("score", "levels", "lobe_deg", "cone_deg"))
 
 
 CHUNK = 64  # snapshots per vmapped grid block: keeps the (chunk, G) scores in cache (5x faster than one vmap)
 
 
-@partial(jax.jit, static_argnames=("score", "levels", "lobe_deg"))
-def _batch(table, y, mask, score, levels, lobe_deg):
+def _batch_core(table, y, mask, score, levels, lobe_deg, cone_deg=None):
     y = y.astype(table.gains.dtype)
     b, n = y.shape
     c = min(CHUNK, b)
@@ -234,20 +245,45 @@ def _batch(table, y, mask, score, levels, lobe_deg):
     mp = jnp.concatenate([mask, jnp.zeros((pad, n), mask.dtype)]).reshape(-1, c, n)
     def block(am):
         a, m = am
-        u, peak, second = jax.vmap(lambda a1, m1: _grid_stage(table, a1, m1, score, lobe_deg))(a, m)
+        u, peak, second = jax.vmap(lambda a1, m1: _grid_stage(table, a1, m1, score, lobe_deg, cone_deg))(a, m)
         return jax.vmap(lambda *x: _refine_stage(table, *x, score, levels))(a, m, u, peak, second)
 
     out = jax.lax.map(block, (yp, mp))
     return jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:])[:b], out)
 
 
+_batch = jax.jit(_batch_core, static_argnames=("score", "levels", "lobe_deg", "cone_deg"))
+
+
+def packed(table: GridTable, rss_dbm: jax.Array, floor_dbm: jax.Array, offsets_db: jax.Array | None = None,
+           score: Score = correlation_score, levels: int = 3, lobe_deg: float = 30.0,
+           cone_deg: float | None = None) -> jax.Array:
+    """Raw readings in, one array out (the flight loop's call; jit it with the table closed over).
+
+    rss_dbm (..., N) dBm (NaN / <= -127 missing, <= floor_dbm censored); offsets_db (N,) subtracted from
+    the readings. Returns (..., 5): az_rad, el_rad, peak, margin, n_valid.
+    """
+    y = rss_dbm.astype(table.gains.dtype)
+    mask = valid_mask(y) & (y > floor_dbm + 1e-6)
+    if offsets_db is not None:
+        y = y - offsets_db.astype(y.dtype)
+    if y.ndim == 1:
+        e = _single_core(table, y, mask, score, levels, lobe_deg, cone_deg)
+    else:
+        lead, n = y.shape[:-1], y.shape[-1]
+        e = _batch_core(table, y.reshape(-1, n), mask.reshape(-1, n), score, levels, lobe_deg, cone_deg)
+        e = jax.tree_util.tree_map(lambda a: a.reshape(lead + a.shape[1:]), e)
+    return jnp.stack([e.az_rad, e.el_rad, e.peak, e.margin, e.n_valid.astype(e.peak.dtype)], axis=-1)
+
+
 def estimate(table: GridTable, y: jax.Array, mask: jax.Array, score: Score = correlation_score, levels: int = 3,
-             lobe_deg: float = 30.0) -> Estimate:
+             lobe_deg: float = 30.0, cone_deg: float | None = None) -> Estimate:
     """Direction estimates for snapshots y (..., N) dBm with masks (..., N) (see :func:`valid_mask`).
 
     score: grid score function (static; default the paper's correlation); levels: refinement levels
     (each halves the step, starting at half the grid spacing; the last one ends with a quadratic
-    interpolation step, so 3 levels on a 3-deg grid resolve ~0.1 deg); lobe_deg: exclusion radius for the margin.
+    interpolation step, so 3 levels on a 3-deg grid resolve ~0.1 deg); lobe_deg: exclusion radius for the
+    margin; cone_deg: search only within this angle of the valid antennas' power centroid (None: all).
     Returns an :class:`Estimate` with leading shape (...). One snapshot (N,) takes the unbatched jitted
     path (lowest latency); any other leading shape is flattened to (B, N) for one vmapped jitted call,
     so it compiles once per (B, N) and settings.
@@ -255,7 +291,7 @@ def estimate(table: GridTable, y: jax.Array, mask: jax.Array, score: Score = cor
     y = jnp.asarray(y)
     mask = jnp.asarray(mask)
     if y.ndim == 1:
-        return _single(table, y, mask, score, levels, lobe_deg)
+        return _single(table, y, mask, score, levels, lobe_deg, cone_deg)
     lead, n = y.shape[:-1], y.shape[-1]
-    out = _batch(table, y.reshape(-1, n), mask.reshape(-1, n), score, levels, lobe_deg)
+    out = _batch(table, y.reshape(-1, n), mask.reshape(-1, n), score, levels, lobe_deg, cone_deg)
     return jax.tree_util.tree_map(lambda a: a.reshape(lead + a.shape[1:]), out)

@@ -25,7 +25,8 @@ class DirectionFinder:
     """
 
     def __init__(self, template, layout, mount_rotation=None, floor_dbm: float | None = None,
-                 grid: str = "fibonacci", spacing_deg: float = 3.0, levels: int = 3, score=None, dtype=None):
+                 grid: str = "fibonacci", spacing_deg: float = 3.0, levels: int = 3, score=None, dtype=None,
+                 offsets_db=None):
         import jax.numpy as jnp
 
         from wi2sar.doa.estimator import build_table, correlation_score
@@ -36,6 +37,8 @@ class DirectionFinder:
         self.layout = layout
         self.floor_dbm = floor_dbm
         self.levels = int(levels)
+        self.offsets_db = None if offsets_db is None else np.asarray(offsets_db, float).reshape(layout.n)
+        self._packed = None
         self.score = score or correlation_score
         self.table = build_table(template_arrays(template), layout.look_dirs(), make_grid(grid, spacing_deg),
                                  spacing_deg, mount_rotation, dtype or jnp.float32)
@@ -63,10 +66,31 @@ class DirectionFinder:
             raise UserError(f"rss_dbm: expected last dimension {self.layout.n} (antennas {', '.join(self.tags)}), "
                             f"got shape {tuple(y.shape)}")
         floor = self.floor_dbm if floor_dbm is None else floor_dbm
-        return estimate(self.table, y, valid_mask(y, floor), score=self.score, levels=self.levels)
+        mask = valid_mask(y, floor)
+        if self.offsets_db is not None:
+            y = y - jnp.asarray(self.offsets_db, y.dtype)
+        return estimate(self.table, y, mask, score=self.score, levels=self.levels)
+
+    def _packed_fn(self):
+        if self._packed is None:  # one jitted function per finder, the table closed over (least dispatch)
+            import jax
+            import jax.numpy as jnp
+
+            from wi2sar.doa.estimator import packed
+
+            table = self.table
+            off = None if self.offsets_db is None else jnp.asarray(self.offsets_db, table.gains.dtype)
+            score, levels = self.score, self.levels
+            self._packed = jax.jit(lambda y, floor: packed(table, y, floor, off, score, levels))
+        return self._packed
 
     def estimate(self, rss_dbm, floor_dbm: float | None = None):
-        """(az_deg, el_deg, quality) as numpy arrays of shape (...); quality = peak correlation."""
-        e = self.estimate_full(rss_dbm, floor_dbm)
-        return (np.degrees(np.asarray(e.az_rad, float)), np.degrees(np.asarray(e.el_rad, float)),
-                np.asarray(e.peak, float))
+        """(az_deg, el_deg, quality) as numpy arrays of shape (...); quality = peak correlation (NaN where
+        fewer than 3 antennas were usable; with 1-2 the direction is their power-weighted look direction)."""
+        y = np.asarray(rss_dbm, dtype=np.float32)
+        if y.shape[-1:] != (self.layout.n,):
+            raise UserError(f"rss_dbm: expected last dimension {self.layout.n} (antennas {', '.join(self.tags)}), "
+                            f"got shape {tuple(y.shape)}")
+        floor = self.floor_dbm if floor_dbm is None else floor_dbm
+        out = np.asarray(self._packed_fn()(y, np.float32(-np.inf if floor is None else floor)), float)
+        return np.degrees(out[..., 0]), np.degrees(out[..., 1]), out[..., 2]

@@ -31,13 +31,14 @@ class FusionGrid(NamedTuple):
 class FusionParams(NamedTuple):
     """Process noise: ``q_rad2_s`` (rad^2/s) random turn rate, ``range_m`` assumed range for the motion term,
     ``min_var_rad2`` per-step floor; ``beta`` tempers each snapshot's log-likelihood (successive packets share
-    multipath, so they are not independent); ``max_gap_s`` resets the filter."""
+    multipath, so they are not independent); ``max_gap_s`` resets the filter. Defaults: chosen by
+    ``design/replay_study.py`` on training collections only (both folds pick beta 1, gap 60 s)."""
 
     q_rad2_s: float = 0.002
     range_m: float = 60.0
     min_var_rad2: float = 0.002
-    beta: float = 0.5
-    max_gap_s: float = 5.0
+    beta: float = 1.0
+    max_gap_s: float = 60.0
 
 
 class FusionState(NamedTuple):

@@ -8,8 +8,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from wi2sar.frames import (body_to_world, great_circle_rad, rotation_from_euler, rotation_from_quaternion,
-                           world_dir_from_bearing)
+from wi2sar.frames import (
+    body_to_world,
+    great_circle_rad,
+    rotation_from_euler,
+    rotation_from_quaternion,
+    world_dir_from_bearing,
+)
 
 
 def world_from_body(az_deg, el_deg, quat=None, euler_deg=None):

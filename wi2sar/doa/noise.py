@@ -63,8 +63,10 @@ class NoiseModel:
                              for k, p in self.profiles.items()},
                 "bias_db": {k: float(v) for k, v in self.bias_db.items()},
                 "sigma_db": {k: float(v) for k, v in self.sigma_db.items()},
-                "sigma_default_db": float(self.sigma_default_db), "nu": float(self.nu) if np.isfinite(self.nu) else "inf", "prior": {"bins_deg": list(map(float, self.prior_bins_deg)),
-                                 "logp": list(map(float, self.prior_logp))}, "meta": self.meta}
+                "sigma_default_db": float(self.sigma_default_db),
+                "nu": float(self.nu) if np.isfinite(self.nu) else "inf",
+                "prior": {"bins_deg": list(map(float, self.prior_bins_deg)), "logp": list(map(float, self.prior_logp))},
+                "meta": self.meta}
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(json.dumps(self.to_json(), indent=1) + "\n")
@@ -77,7 +79,8 @@ def load_noise(path: str | Path = DEFAULT_PATH) -> NoiseModel:
         if d.get("format") != FORMAT:
             raise UserError(f"{path}: format is {d.get('format')!r}, expected {FORMAT!r}")
         profiles = {k: GainProfile(np.array(p["theta_deg"]), np.array(p["gain_db"])) for k, p in d["profiles"].items()}
-        return NoiseModel(profiles, dict(d["bias_db"]), dict(d["sigma_db"]), float(d["sigma_default_db"]), float(d["nu"]),
+        return NoiseModel(profiles, dict(d["bias_db"]), dict(d["sigma_db"]), float(d["sigma_default_db"]),
+                          float(d["nu"]),
                           np.array(d["prior"]["bins_deg"]), np.array(d["prior"]["logp"]), d.get("meta", {}))
     except FileNotFoundError:
         raise UserError(f"{path}: noise model not found") from None
@@ -114,7 +117,9 @@ def fit_noise(log, rows: np.ndarray | None = None, profile: GainProfile | None =
     """Fit a NoiseModel on the rows ``rows`` (bool (R,), default: all with truth) of a FlightLog.
 
     profile None: the gain profile is fitted too (knots every 15 deg off axis, least squares with a per-packet
-    offset and a per-antenna gain offset), pooled and per layout with at least min_layout_rows rows. prior_weight scales the elevation log-prior (0 = flat).
+    offset and a per-antenna gain offset), pooled and per layout with at least min_layout_rows rows
+    (by_ring: one profile per look-elevation ring; it generalizes worse across collections).
+    prior_weight scales the elevation log-prior (0 = flat).
     """
     ok_rows = np.isfinite(log.truth_az_deg) & np.isfinite(log.truth_el_deg)
     rows = ok_rows if rows is None else (np.asarray(rows, bool) & ok_rows)

@@ -1,6 +1,7 @@
 """Plain-NumPy implementation of the same search as :mod:`wi2sar.doa.estimator` (benchmark baseline and
 an independent check): masked de-meaned correlation over the grid table, argmax, and the same
-coarse-to-fine 3 x 3 tangent-plane pattern search (with the final quadratic step) on the same Catmull-Rom template lookup.
+coarse-to-fine 3 x 3 tangent-plane pattern search (with the final quadratic step) on the same
+Catmull-Rom template lookup.
 """
 
 from __future__ import annotations

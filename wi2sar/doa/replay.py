@@ -21,7 +21,7 @@ from wi2sar.doa import fusion, likelihood, metrics
 from wi2sar.doa.flightlog import FlightLog, segments
 from wi2sar.doa.noise import NoiseModel, fit_noise
 from wi2sar.errors import UserError
-from wi2sar.frames import azel_from_dir, bearing_from_world_dir, rotation_from_quaternion
+from wi2sar.frames import azel_from_dir, bearing_from_world_dir, rotation_from_quaternion, world_dir_from_bearing
 
 MODES = ("single", "fused", "authors", "correlation")
 DEFAULT_PARAMS = fusion.FusionParams()
@@ -52,21 +52,23 @@ def split_collections(log: FlightLog) -> dict:
     return fold
 
 
-def world_logliks(log: FlightLog, model: NoiseModel, dirs: np.ndarray, rows: np.ndarray, chunk: int = 128):
+def world_logliks(log: FlightLog, model: NoiseModel, dirs: np.ndarray, rows: np.ndarray, chunk: int = 256,
+                  dtype=jnp.float32):
     """(len(rows), K) log-likelihood of each packet for world (NED) directions dirs (K, 3), full attitude."""
     out = np.zeros((len(rows), dirs.shape[0]))
-    d = jnp.asarray(dirs)
+    d = jnp.asarray(dirs, dtype)
     for k, lay in enumerate(log.layouts):
         sel = np.where(log.layout_id[rows] == k)[0]
-        look = jnp.asarray(lay.look_dirs())
-        prof, bias = model.antenna_profiles(lay), jnp.asarray(model.bias_for(lay.tags))
-        sig = jnp.asarray(model.sigma_for(lay.tags))
+        look = jnp.asarray(lay.look_dirs(), dtype)
+        prof, bias = model.antenna_profiles(lay), jnp.asarray(model.bias_for(lay.tags), dtype)
+        sig = jnp.asarray(model.sigma_for(lay.tags), dtype)
         for s in range(0, len(sel), chunk):
             idx = rows[sel[s:s + chunk]]
-            u = jnp.einsum("rji,kj->rki", jnp.asarray(rotation_from_quaternion(log.quat[idx])), d)  # R^T dirs
+            rot = jnp.asarray(rotation_from_quaternion(log.quat[idx]), dtype)
+            u = jnp.einsum("rji,kj->rki", rot, d)  # R^T dirs: the world grid in each packet's body frame
             g = likelihood.gains_db(prof, look, u) + bias
-            ll = likelihood.loglik(jnp.asarray(log.rss_dbm[idx]), jnp.asarray(log.censored[idx]),
-                                   jnp.asarray(log.floor_dbm[idx]), jnp.broadcast_to(sig, (len(idx), lay.n)), g,
+            ll = likelihood.loglik(jnp.asarray(log.rss_dbm[idx], dtype), jnp.asarray(log.censored[idx]),
+                                   jnp.asarray(log.floor_dbm[idx], dtype), jnp.broadcast_to(sig, (len(idx), lay.n)), g,
                                    model.nu)
             out[sel[s:s + chunk]] = np.asarray(ll)
     return out
@@ -76,7 +78,7 @@ def _prior(model: NoiseModel, el_deg) -> np.ndarray:
     return np.asarray(likelihood.log_prior_el(jnp.asarray(el_deg), model.prior_bins_deg, model.prior_logp))
 
 
-def estimate_single(log: FlightLog, model: NoiseModel, rows: np.ndarray, n_grid: int = 6000) -> np.ndarray:
+def estimate_single(log: FlightLog, model: NoiseModel, rows: np.ndarray, n_grid: int = 3000) -> np.ndarray:
     """(len(rows), 3) NED MAP direction of each packet alone (likelihood + elevation prior)."""
     dirs = likelihood.fibonacci_hemisphere(n_grid, -10.0)
     ll = world_logliks(log, model, dirs, rows) + _prior(model, np.degrees(np.arcsin(dirs[:, 2])))
@@ -84,10 +86,16 @@ def estimate_single(log: FlightLog, model: NoiseModel, rows: np.ndarray, n_grid:
 
 
 def estimate_fused(log: FlightLog, model: NoiseModel, rows: np.ndarray, params: fusion.FusionParams = DEFAULT_PARAMS,
-                   n_grid: int = 1200) -> np.ndarray:
-    """(len(rows), 3) NED posterior-mean direction of the causal filter, per (collection, target) track."""
+                   n_grid: int = 1200, extra: tuple | None = None) -> np.ndarray:
+    """(len(rows), 3) NED posterior-mean direction of the causal filter, per (collection, target) track.
+
+    extra: optional (dirs (len(rows), 3) NED, kappa) per-packet point estimates of another estimator, each added
+    as a von Mises-Fisher log-likelihood kappa * (v . u) (hybrid fusion)."""
     grid = fusion.make_grid(n_grid)
     ll = world_logliks(log, model, np.asarray(grid.dirs), rows)
+    if extra is not None:
+        v, kappa = extra
+        ll = ll + kappa * np.nan_to_num(np.asarray(v) @ np.asarray(grid.dirs).T)
     speed = np.linalg.norm(np.nan_to_num(log.vel_ned[rows, :2]), axis=1)
     track = segments(log, params.max_gap_s)[rows]
     return fusion.run_tracks(ll, log.t_s[rows], speed, track, grid, params,
@@ -133,9 +141,19 @@ def _external(log: FlightLog, mode: str, template, rows: np.ndarray) -> tuple[np
     return az, el
 
 
+def fit_kappa(pr_values) -> float:
+    """vMF concentration matching an estimator's mean PR on training rows: E[cos] = coth k - 1/k ~ 1 - 1/k."""
+    p = np.asarray(pr_values, float)
+    p = p[np.isfinite(p)]
+    return float(np.clip(1.0 / max(1.0 - p.mean(), 1e-3), 0.5, 50.0)) if p.size else 0.0
+
+
 def replay(log: FlightLog, mode: str = "fused", noise: NoiseModel | str = "cv", template=None,
-           params: fusion.FusionParams = DEFAULT_PARAMS) -> ReplayResult:
-    """Estimate every row of ``log``. noise: a NoiseModel, or "cv" (two-fold by collection, see module doc)."""
+           params: fusion.FusionParams = DEFAULT_PARAMS, fuse_with: str | None = None) -> ReplayResult:
+    """Estimate every row of ``log``. noise: a NoiseModel, or "cv" (two-fold by collection, see module doc).
+
+    fuse_with ("authors" or None, fused mode only): also feed the filter the authors-compatible per-packet
+    estimate as a vMF likelihood, its concentration fitted on the training rows (hybrid fusion)."""
     if mode not in MODES:
         raise UserError(f"--mode {mode!r}: expected one of {', '.join(MODES)}")
     rows_all = np.arange(log.rows)
@@ -158,12 +176,24 @@ def replay(log: FlightLog, mode: str = "fused", noise: NoiseModel | str = "cv", 
         else:
             pairs = [(noise, np.ones(log.rows, bool))]
         models = tuple(m for m, _ in pairs)
+        ext_v = ext_pr = None
+        if mode == "fused" and fuse_with:
+            if fuse_with != "authors":
+                raise UserError(f"--fuse-with {fuse_with!r}: expected authors or none")
+            a_az, a_el = _external(log, "authors", template, rows_all)
+            xb, xe = metrics.world_from_body(a_az, a_el, quat=log.quat)
+            ext_v = world_dir_from_bearing(np.radians(xb), np.radians(xe))
+            ext_pr = metrics.pr(xb, xe, log.truth_az_deg, log.truth_el_deg)
         for model, test in pairs:
             rows = np.where(test)[0]
             if mode == "single":
                 world[rows] = estimate_single(log, model, rows)
             else:
-                world[rows] = estimate_fused(log, model, rows, params)
+                extra = None
+                if ext_v is not None:
+                    train = ~test if len(pairs) > 1 else test  # a given model: kappa from the rows themselves
+                    extra = (ext_v[rows], fit_kappa(ext_pr[train & log.evaluated()]))
+                world[rows] = estimate_fused(log, model, rows, params, extra=extra)
         b, e = bearing_from_world_dir(world)
         wb, we = np.degrees(b), np.degrees(e)
         u = np.einsum("rji,rj->ri", rotation_from_quaternion(log.quat), world)

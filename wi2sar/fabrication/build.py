@@ -66,6 +66,9 @@ def check_geometry(spec: LensSpec, h_mm: float, skin_mm: float, opts: BuildOptio
         raise UserError(f"--skin-mm {skin_mm:g}: expected a skin thickness >= 0 and below half the radius")
     if h_mm > R / 8:
         raise UserError(f"--resolution-mm {h_mm:g}: expected a grid step <= {R / 8:g} mm for a {R:g} mm radius")
+    if opts.pocket_depth_mm is not None and skin_mm > 0 and not 0 <= opts.pocket_depth_mm < 0.9 * skin_mm:
+        raise UserError(f"--pocket-depth-mm {opts.pocket_depth_mm:g}: expected a depth below 90 % of the "
+                        f"{skin_mm:g} mm skin")
     if opts.mount_face_mm and not 0 < opts.mount_face_mm < R:
         raise UserError(f"--mount-face-mm {opts.mount_face_mm:g}: expected a face diameter in (0, {R:g}) mm")
 
@@ -90,26 +93,54 @@ def mesh_calibration(cal: calibration.Calibration, t_range: tuple[float, float],
     return calibration.mesh_corrected(cal, t_probe, measured, f"mesh@{h_mm:g}mm"), raw_bias
 
 
-def assemble(sheet: m3d.Manifold, R: float, skin: float, face_z: float | None, plate: float,
-             cut: m3d.Manifold | None, segments: int, shallow_cut: bool = False) -> m3d.Manifold:
-    """Final body: lattice clipped inside the skin, skin shell (and plate under the face), minus pockets."""
+def reversed_faces(solid: m3d.Manifold) -> tuple[np.ndarray, np.ndarray]:
+    v, f = export.mesh_arrays(solid)
+    return v, f[:, ::-1]
+
+
+def concat_arrays(parts: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """Disjoint closed surfaces (verts, faces) as one mesh -- no boolean needed."""
+    vs, fs, n = [], [], 0
+    for v, f in parts:
+        vs.append(v)
+        fs.append(f.astype(np.int64) + n)
+        n += len(v)
+    return np.concatenate(vs), np.concatenate(fs)
+
+
+def skinned_body(half_solid, R: float, skin: float, face_z: float | None, plate: float,
+                 cut: m3d.Manifold | None, segments: int) -> tuple[np.ndarray, np.ndarray]:
+    """Body with a solid skin, as mesh arrays (mm), from ``half_solid(sign)`` -> the half-field solid.
+
+    Sheet = A ^ B with A = {g < t}, B = {g > -t}. The air is (inner - A) + (inner - B): two disjoint
+    labyrinths strictly inside the skin, so the body is the outer solid (with pockets) minus them -- the
+    outer surface plus the two labyrinth surfaces reversed. That is two small booleans, each with one
+    half-field (only one half-field in memory at a time), instead of A ^ B ^ clip + skin.
+    """
     outer = features.capped_ball(R, face_z, segments)
-    if skin > 0:
-        p = max(skin, plate) if face_z is not None else 0.0
-        inner = features.capped_ball(R - skin, None if face_z is None else face_z + p, segments)
-        clip = features.capped_ball(R - skin / 2, None if face_z is None else face_z + p / 2, segments)
-        shell = outer - inner
-        if cut is not None and shallow_cut:  # pockets stay in the skin's outer half: cut the skin alone
-            shell, cut = shell - cut, None
-        body = (sheet ^ clip) + shell
-    else:
-        if face_z is not None:  # plate first, then one cut by the outer solid: no coincident faces
-            slab = m3d.Manifold.cube((2 * R + 4, 2 * R + 4, plate + 1.0), center=True)
-            sheet = sheet + slab.translate((0.0, 0.0, face_z + 0.5 * (plate - 1.0)))
-        body = sheet ^ outer
+    p = max(skin, plate) if face_z is not None else 0.0
+    inner = features.capped_ball(R - skin, None if face_z is None else face_z + p, segments)
     if cut is not None:
-        body = body - cut
-    return body
+        outer = outer - cut
+    parts = [export.mesh_arrays(outer)]
+    for sign in (+1, -1):
+        air = inner - half_solid(sign)
+        v, f = export.mesh_arrays(air)
+        del air
+        parts.append((v, f[:, ::-1]))
+    return concat_arrays(parts)
+
+
+def unskinned_body(a: m3d.Manifold, b: m3d.Manifold, R: float, face_z: float | None, plate: float,
+                   cut: m3d.Manifold | None, segments: int) -> m3d.Manifold:
+    """Body without a skin: (A ^ outer) ^ B minus the pockets (plate under a mounting face added first)."""
+    outer = features.capped_ball(R, face_z, segments)
+    if face_z is not None:  # plate on the sheet, then one cut by the outer solid: no coincident faces
+        slab = m3d.Manifold.cube((2 * R + 4, 2 * R + 4, plate + 1.0), center=True)
+        body = ((a ^ b) + slab.translate((0.0, 0.0, face_z + 0.5 * (plate - 1.0)))) ^ outer
+    else:
+        body = (a ^ outer) ^ b
+    return body - cut if cut is not None else body
 
 
 def drop_fragments(body: m3d.Manifold, keep_fraction: float = 1e-3) -> tuple[m3d.Manifold, int]:
@@ -156,11 +187,8 @@ def build_lens_mesh(spec: LensSpec, out_path: str | Path, options: BuildOptions 
 
     t0 = time.perf_counter()
     grid = centred_grid(R + 3 * h, h)
+    clip = Clip("sphere", R + 2 * h)
     bar = (lambda it: tqdm(it, desc="gyroid slabs", file=sys.stderr, leave=False)) if opts.progress else None
-    sheet = mesher.sheet_solid(grid, thickness, k, Clip("sphere", R + 2 * h), opts.slab_layers, progress=bar)
-    timings["field_marching_cubes"] = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
     segments = features.sphere_segments(R, h)
     depth = opts.pocket_depth_mm if opts.pocket_depth_mm is not None else (0.4 * skin if skin > 0 else 0.25)
     face_z = -(R - features.flat_depth_mm(R, opts.mount_face_mm)) if opts.mount_face_mm else None
@@ -173,24 +201,38 @@ def build_lens_mesh(spec: LensSpec, out_path: str | Path, options: BuildOptions 
         pockets = features.pockets_for_layout(lay.tags, lay.look_dirs(), R, spec.element.length_m * 1e3,
                                               spec.element.width_m * 1e3, face_z)
     cut = features.pocket_cut(pockets, R, face_z, depth, segments)
-    body = assemble(sheet, R, skin, face_z, opts.mount_plate_mm, cut, segments, shallow_cut=depth < 0.45 * skin)
+
+    def half(sign: int) -> m3d.Manifold:
+        return mesher.mesh_half_field(grid, thickness, k, sign, clip, opts.slab_layers, progress=bar)
+
     dropped = 0
-    if skin == 0:
-        body, dropped = drop_fragments(body)
-    status = body.status()
-    if status != m3d.Error.NoError:
-        raise RuntimeError(f"boolean assembly failed: {status}")
-    body, collapsed = export.clean_solid(body)
-    triangles = body.num_tri()
-    volume_mm3 = body.volume()
-    timings["booleans"] = time.perf_counter() - t0
-    del sheet
+    if skin > 0:
+        v, f = skinned_body(half, R, skin, face_z, opts.mount_plate_mm, cut, segments)
+    else:
+        body, dropped = drop_fragments(unskinned_body(half(+1), half(-1), R, face_z, opts.mount_plate_mm, cut,
+                                                      segments))
+        v, f = export.mesh_arrays(body)
+        del body
+    timings["mesh_and_booleans"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    file_bytes = export.export_mesh(body, out)
+    v2, f2, collapsed = export.collapse_short_edges(v, f, 1e-3)
+    if collapsed and export.is_closed_oriented(f2, len(v2)):
+        v, f = v2, f2
+    else:  # nothing to collapse, or a collapse that would break the surface: keep the faces as they were
+        collapsed = 0
+    del v2, f2
+    triangles, volume_mm3 = len(f), export.signed_volume(v, f)  # the closed 2-manifold check: after reload
+    timings["clean_and_check"] = time.perf_counter() - t0
+
+    deviation = report.surface_deviation_mm(v, f, thickness, k, R - max(skin, depth) - h,
+                                            z_min_mm=None if face_z is None else face_z + opts.mount_plate_mm + h
+                                            ) if opts.measure else {}
+    t0 = time.perf_counter()
+    file_bytes = export.export_arrays(v, f, out)
     timings["export"] = time.perf_counter() - t0
     geometry_s = time.perf_counter() - t_start
-    del body
+    del v, f
 
     mat = spec.material
     mass_g = volume_mm3 * 1e-3 * mat.density_g_cm3
@@ -236,7 +278,7 @@ def build_lens_mesh(spec: LensSpec, out_path: str | Path, options: BuildOptions 
         shells=shells, max_shell_error=max_err, checks=checks, file_bytes=int(file_bytes),
         seconds=round(geometry_s, 3), timings_s={k_: round(v, 3) for k_, v in timings.items()},
         calibration={"raw_mesh_bias_thinnest_wall": raw_bias, **mcal.to_dict()}, features=feats,
-        slicer=slicer, picture=picture)
+        slicer=slicer, picture=picture, extra={"surface_deviation_mm": deviation})
     if opts.markdown:
         Path(str(out) + ".report.md").write_text(rep.to_markdown())
     return rep

@@ -1,4 +1,8 @@
-"""Export a manifold3d solid to STL or 3MF (trimesh; 3MF needs lxml), and load it back for checks (mm)."""
+"""Export a mesh to STL (trimesh) or 3MF, and load it back for checks (mm).
+
+3MF is written here, streaming the XML with numpy: trimesh's writer builds one lxml element per vertex
+(38 s for the 3.8 M-triangle lens on 2 cores); the file is the same 3MF core-spec model trimesh reads back.
+"""
 
 from __future__ import annotations
 
@@ -34,18 +38,61 @@ def mesh_arrays(solid: m3d.Manifold) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(mesh.vert_properties)[:, :3], np.asarray(mesh.tri_verts)
 
 
-def export_mesh(solid: m3d.Manifold, path: str | Path) -> int:
-    """Write the solid as STL or 3MF (by suffix); returns the file size in bytes."""
+_CONTENT_TYPES = ('<?xml version="1.0" encoding="UTF-8"?>\n<Types xmlns="http://schemas.openxmlformats.org/'
+                  'package/2006/content-types"><Default Extension="rels" ContentType="application/vnd.openxmlformats-'
+                  'package.relationships+xml"/><Default Extension="model" ContentType="application/vnd.ms-package.'
+                  '3dmanufacturing-3dmodel+xml"/></Types>')
+_RELS = ('<?xml version="1.0" encoding="UTF-8"?>\n<Relationships xmlns="http://schemas.openxmlformats.org/package/'
+         '2006/relationships"><Relationship Target="/3D/3dmodel.model" Id="rel0" Type="http://schemas.microsoft.com/'
+         '3dmanufacturing/2013/01/3dmodel"/></Relationships>')
+
+
+def _rows(fmt: str, a: np.ndarray, chunk: int = 200_000):
+    for i in range(0, len(a), chunk):
+        part = a[i:i + chunk]
+        yield ((fmt * len(part)) % tuple(part.ravel().tolist())).encode()
+
+
+def write_3mf(path: str | Path, v: np.ndarray, f: np.ndarray, name: str = "lens") -> None:
+    """3MF (core spec, unit mm) of verts (V, 3) and faces (F, 3), one object, deflate level 1."""
+    import zipfile
+
+    head = ('<?xml version="1.0" encoding="UTF-8"?>\n<model unit="millimeter" xml:lang="en-US" '
+            'xmlns="http://schemas.microsoft.com/3dmanufacturing/core/2015/02">'
+            f'<resources><object id="1" name="{name}" type="model"><mesh><vertices>\n')
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as z:
+        z.writestr("[Content_Types].xml", _CONTENT_TYPES)
+        z.writestr("_rels/.rels", _RELS)
+        with z.open("3D/3dmodel.model", "w", force_zip64=True) as fh:
+            fh.write(head.encode())
+            for b in _rows('<vertex x="%.4f" y="%.4f" z="%.4f"/>\n', np.asarray(v, dtype=np.float64)):
+                fh.write(b)
+            fh.write(b"</vertices><triangles>\n")
+            for b in _rows('<triangle v1="%d" v2="%d" v3="%d"/>\n', np.asarray(f, dtype=np.int64)):
+                fh.write(b)
+            fh.write(b'</triangles></mesh></object></resources><build><item objectid="1"/></build></model>\n')
+
+
+def export_arrays(v: np.ndarray, f: np.ndarray, path: str | Path) -> int:
+    """Write verts (V, 3) mm / faces (F, 3) as STL or 3MF (by suffix); returns the file size in bytes."""
     import trimesh
 
-    v, f = mesh_arrays(solid)
-    tm = trimesh.Trimesh(vertices=v.astype(np.float64), faces=f.astype(np.int64), process=False)
     p = Path(path)
     try:
-        tm.export(str(p), file_type=p.suffix.lower().lstrip("."))
+        if p.suffix.lower() == ".3mf":
+            write_3mf(p, v, f, p.stem)
+        else:
+            tm = trimesh.Trimesh(vertices=np.asarray(v, np.float64), faces=np.asarray(f, np.int64), process=False)
+            tm.export(str(p), file_type="stl")
     except OSError as exc:
         raise UserError(f"--out {p}: cannot write ({exc.strerror or exc})") from None
     return p.stat().st_size
+
+
+def export_mesh(solid: m3d.Manifold, path: str | Path) -> int:
+    """Write the solid as STL or 3MF (by suffix); returns the file size in bytes."""
+    v, f = mesh_arrays(solid)
+    return export_arrays(v, f, path)
 
 
 def load_mesh(path: str | Path):
@@ -76,23 +123,49 @@ def collapse_short_edges(v: np.ndarray, f: np.ndarray, eps_mm: float) -> tuple[n
     e = e[short]
     n = len(v)
     graph = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
-    _, label = connected_components(graph, directed=False)
+    n_comp, label = connected_components(graph, directed=False)  # labels follow vertex order: compact
     f2 = label[f]
     keep = (f2[:, 0] != f2[:, 1]) & (f2[:, 1] != f2[:, 2]) & (f2[:, 2] != f2[:, 0])
-    used, inv = np.unique(f2[keep], return_inverse=True)
-    pos = np.zeros((label.max() + 1, 3))
-    np.add.at(pos, label, v.astype(np.float64))
-    pos /= np.bincount(label)[:, None]
-    return pos[used].astype(np.float32), inv.reshape(-1, 3).astype(np.uint32), int((~keep).sum())
+    count = np.bincount(label, minlength=n_comp)
+    pos = np.zeros((n_comp, 3))
+    np.add.at(pos, label[count[label] > 1], v[count[label] > 1].astype(np.float64))
+    single = count[label] == 1
+    pos[label[single]] = v[single]
+    merged = count > 1
+    pos[merged] /= count[merged, None]
+    f2 = f2[keep]
+    near = merged[f2].any(axis=1)  # only faces on a merged vertex can have folded onto each other
+    f2 = np.concatenate([f2[~near], _drop_opposite_pairs(f2[near])])
+    used = np.zeros(n_comp, bool)
+    used[f2.ravel()] = True
+    if not used.all():  # a vertex left with no face: renumber
+        new = np.cumsum(used) - 1
+        pos, f2 = pos[used], new[f2]
+    return pos.astype(np.float32), f2.astype(np.uint32), int((~keep).sum())
 
 
-def clean_solid(solid: m3d.Manifold, eps_mm: float = 1e-3) -> tuple[m3d.Manifold, int]:
-    """The solid without microscopic triangles; unchanged if collapsing them would break the manifold."""
-    v, f = mesh_arrays(solid)
-    v2, f2, removed = collapse_short_edges(v, f, eps_mm)
-    if not removed:
-        return solid, 0
-    out = m3d.Manifold(m3d.Mesh(np.ascontiguousarray(v2), np.ascontiguousarray(f2)))
-    if out.status() != m3d.Error.NoError or abs(out.volume() - solid.volume()) > 1e-6 * abs(solid.volume()):
-        return solid, 0
-    return out, removed
+def _drop_opposite_pairs(f: np.ndarray) -> np.ndarray:
+    """Remove pairs of faces on the same three vertices (a collapse can fold two faces onto each other)."""
+    key = np.sort(f, axis=1)
+    _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    dup = cnt[inv.ravel()] > 1
+    return f[~dup] if dup.any() else f
+
+
+def is_closed_oriented(f: np.ndarray, n_verts: int) -> bool:
+    """Every edge shared by exactly two faces, in opposite directions (closed, consistently wound)."""
+    f = f.astype(np.int64)
+    d = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    key = d[:, 0] * n_verts + d[:, 1]
+    rev = d[:, 1] * n_verts + d[:, 0]
+    key.sort()
+    if (np.diff(key) == 0).any():
+        return False
+    pos = np.searchsorted(key, rev)
+    return bool(np.all(pos < len(key)) and np.all(key[np.minimum(pos, len(key) - 1)] == rev))
+
+
+def signed_volume(v: np.ndarray, f: np.ndarray) -> float:
+    """Volume (mm^3) enclosed by a closed oriented mesh (divergence theorem)."""
+    a, b, c = (v[f[:, i]].astype(np.float64) for i in range(3))
+    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)

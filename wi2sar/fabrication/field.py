@@ -13,8 +13,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from wi2sar.fabrication.calibration import gyroid, gyroid_grad
-
 NUDGE = 1e-3  # |f| below this is pushed to +-NUDGE (f ~ O(1)): moves the surface by < 0.002 mm
 
 
@@ -102,8 +100,10 @@ def field_value_grad(p_mm: np.ndarray, thickness: Thickness, k_per_mm: float, si
     """Unclipped f = t(r) - sign g and its gradient (1/mm) at points (P, 3) mm -> (P,), (P, 3)."""
     q = k_per_mm * p_mm
     r = np.linalg.norm(p_mm, axis=1)
-    f = thickness(r) - sign * gyroid(*q.T)
-    grad = -sign * k_per_mm * gyroid_grad(*q.T)
+    s, c = np.sin(q), np.cos(q)  # one set of sines for g and its gradient
+    sx, sy, sz, cx, cy, cz = s[:, 0], s[:, 1], s[:, 2], c[:, 0], c[:, 1], c[:, 2]
+    f = thickness(r) - sign * (sx * cy + sy * cz + sz * cx)
+    grad = (-sign * k_per_mm) * np.stack([cx * cy - sz * sx, cy * cz - sx * sy, cz * cx - sy * sz], axis=1)
     grad += (thickness.slope(r) / np.maximum(r, 1e-9))[:, None] * p_mm
     return f, grad
 

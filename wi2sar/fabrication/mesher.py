@@ -116,11 +116,18 @@ def mesh_half_field(grid: Grid, thickness: Thickness, k_per_mm: float, sign: int
     return to_manifold(v, faces)
 
 
+def half_field_solids(grid: Grid, thickness: Thickness, k_per_mm: float, clip: Clip, slab_layers: int | None = 32,
+                      snap: bool = True, progress: Iterable | None = None) -> tuple[m3d.Manifold, m3d.Manifold]:
+    """The two half-field solids A = {g < t(r)} and B = {g > -t(r)} inside ``clip``; the sheet is A ^ B."""
+    a = mesh_half_field(grid, thickness, k_per_mm, +1, clip, slab_layers, snap, progress)
+    b = mesh_half_field(grid, thickness, k_per_mm, -1, clip, slab_layers, snap, progress)
+    return a, b
+
+
 def sheet_solid(grid: Grid, thickness: Thickness, k_per_mm: float, clip: Clip, slab_layers: int | None = 32,
                 snap: bool = True, progress: Iterable | None = None) -> m3d.Manifold:
     """The sheet gyroid {|g| < t(r)} inside ``clip``: exact intersection of the two half-field solids."""
-    a = mesh_half_field(grid, thickness, k_per_mm, +1, clip, slab_layers, snap, progress)
-    b = mesh_half_field(grid, thickness, k_per_mm, -1, clip, slab_layers, snap, progress)
+    a, b = half_field_solids(grid, thickness, k_per_mm, clip, slab_layers, snap, progress)
     return a ^ b
 
 

@@ -196,3 +196,23 @@ def cut_away_png(solid: m3d.Manifold, shells: list[Shell], path: str | Path, tit
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return str(path)
+
+
+def surface_deviation_mm(v: np.ndarray, f: np.ndarray, thickness, k_per_mm: float, r_max_mm: float,
+                         z_min_mm: float | None = None, samples: int = 200_000, seed: int = 0) -> dict:
+    """How far the flat facets sit from the true sheet faces: at face centroids (a random subsample) inside
+    r_max (and below z_min: under a mounting plate), first-order distance min_s |f_s| / |grad f_s| to the
+    nearer of the two level sets, in mm."""
+    from wi2sar.fabrication.field import field_value_grad
+
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(len(f), size=min(samples, len(f)), replace=False)
+    c = v[f[idx]].astype(np.float64).mean(axis=1)
+    c = c[(np.linalg.norm(c, axis=1) < r_max_mm) & (c[:, 2] > (-np.inf if z_min_mm is None else z_min_mm))]
+    if not len(c):
+        return {"p50": 0.0, "p99": 0.0, "max": 0.0}
+    d = np.full(len(c), np.inf)
+    for sign in (+1, -1):
+        val, grad = field_value_grad(c, thickness, k_per_mm, sign)
+        d = np.minimum(d, np.abs(val) / np.linalg.norm(grad, axis=1))
+    return {"p50": float(np.percentile(d, 50)), "p99": float(np.percentile(d, 99)), "max": float(d.max())}

@@ -10,7 +10,8 @@ import numpy as np
 from wi2sar.errors import UserError
 from wi2sar.fabrication.calibration import Calibration
 
-MAX_MESH_BIAS = 0.10  # raw mesh off by > 10 % on the thinnest wall: refused (measured: 1.5 mm/10 mm cell 4 %, 2 mm 13 %)
+# raw mesh off by > 10 % on the thinnest wall: refused (measured, 10 mm cell: 1.5 mm step 4 %, 2 mm 13 %)
+MAX_MESH_BIAS = 0.10
 
 
 def wall_range_mm(t: np.ndarray, cell_mm: float, cal: Calibration) -> tuple[np.ndarray, np.ndarray]:
@@ -66,5 +67,6 @@ def check_resolution(h_mm: float, cell_mm: float, min_wall_mm: float, raw_bias: 
                         f"cell; expected <= {cell_mm / 4:g} mm")
     if abs(raw_bias) > MAX_MESH_BIAS:
         raise UserError(f"{where}: resolution {h_mm:g} mm is too coarse for the thinnest wall ({min_wall_mm:.2f} "
-                        f"mm): the raw mesh is off by {100 * raw_bias:+.0f} % there (limit {100 * MAX_MESH_BIAS:.0f} %); "
+                        f"mm): the raw mesh is off by {100 * raw_bias:+.0f} % there "
+                        f"(limit {100 * MAX_MESH_BIAS:.0f} %); "
                         f"expected a finer step (about {0.15 * cell_mm:.2g} mm or less)")

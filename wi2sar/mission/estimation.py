@@ -16,7 +16,8 @@ from wi2sar.frames import bearing_from_world_dir, dir_from_azel
 from wi2sar.sim.channel import DEFAULT_PARAMS, ChannelParams, analytic_gains_db
 from wi2sar.template.format import Template, load_template
 
-BATCH = 16  # estimator batch (padded, so the jitted search compiles once)
+BATCHES = (2, 8, 32)  # padded estimator batch sizes (the jitted search compiles once per size)
+BATCH = BATCHES[-1]
 
 
 def analytic_template(params: ChannelParams = DEFAULT_PARAMS) -> Template:
@@ -64,7 +65,8 @@ class Estimator:
         out = [np.empty(0)] * 3
         for s in range(0, len(rss), BATCH):
             chunk = rss[s:s + BATCH]
-            pad = np.full((BATCH, self.n), np.nan)
+            size = next(b for b in BATCHES if b >= len(chunk))
+            pad = np.full((size, self.n), np.nan)
             pad[: len(chunk)] = chunk
             az, el, q = self.df.estimate(np.nan_to_num(pad, nan=-127.0))
             out = [np.concatenate([o, x[: len(chunk)]]) for o, x in zip(out, (az, el, q), strict=True)]
@@ -118,4 +120,4 @@ class Fusion:
         self.latest.pop(target, None)
 
 
-__all__ = ["analytic_template", "load_beam", "Estimator", "Fusion", "WorldEstimate", "BATCH"]
+__all__ = ["analytic_template", "load_beam", "Estimator", "Fusion", "WorldEstimate", "BATCH", "BATCHES"]

@@ -41,6 +41,9 @@ class Track:
     located_ned: tuple | None = None
     uncertainty_m: float | None = None
     lost_until_s: float = -math.inf
+    last_heard_s: float = -math.inf
+    last_est_s: float = -math.inf
+    quiet: bool = False
     estimates: list = field(default_factory=list)  # (t, pos_n, pos_e, bearing, el, quality) of decisions
 
 
@@ -71,7 +74,7 @@ class _Timer:
 
 def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehicle: str = "sim",
                 speed: float | None = None, progress: bool = True, tick_s: float = 0.2,
-                decide_s: float = 1.0, write_pictures: bool = True) -> dict:
+                decide_s: float = 1.0, write_pictures: bool = True, explore_rate_hz: float = 2.0) -> dict:
     """Fly one mission; returns the JSON-able result (see ``wi2sar mission --help``)."""
     import jax  # noqa: F401 -- import before timing (first import is slow)
 
@@ -136,11 +139,16 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
     except Exception as exc:  # noqa: BLE001 -- LinkError or socket errors: one line for the user
         raise UserError(f"--vehicle {vehicle}: cannot connect ({exc})") from None
     veh.start(sc.drone.alt_m)
-    warm = np.linspace(-85.0, -60.0, layout.n)[None]  # compile the jitted search and fusion before the clock runs
+    from wi2sar.mission.estimation import BATCHES
+
+    for b in BATCHES:  # compile the jitted search (each padded batch size) and the fusion before the clock runs
+        estimator.body(np.tile(np.linspace(-85.0, -60.0, layout.n), (b, 1)))
+    warm = np.linspace(-85.0, -60.0, layout.n)[None]
     fusion.update(b"warm-up", estimator.world(np.zeros(1), warm, np.eye(3)[None]), 0.0)
     fusion.reset(b"warm-up")
     t0 = veh.now()
     wall_loop0 = time.perf_counter()
+    cpu_loop0 = time.process_time()
     log.write("takeoff-done", 0.0, vehicle_t_s=t0)
     timer.add("startup", wall0)
 
@@ -156,6 +164,8 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
     phase, target, gstate = "explore", None, GuideState()
     track_xy: list[tuple[float, float, float, float]] = []  # t, n, e, alt
     next_decide = 0.0
+    pending: dict[bytes, list] = defaultdict(list)  # estimates waiting for their target's next fusion step
+    last_fused: dict[bytes, float] = {}
     max_targets = sc.search.max_targets
     mav_faults = [f for f in sc.faults if f.kind == "mavlink-loss"]
     end_reason = "duration"
@@ -198,9 +208,21 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
                 if fr.ta in registry.proven or fr.eapol is not None:
                     ring.write(cap.nic, cap.t_s, cap.data)
                     registry.heard(fr.ta, cap.t_s)
+                    tr = tracks.get(fr.ta)
+                    if tr is not None:
+                        tr.last_heard_s = cap.t_s
+                        if tr.quiet:
+                            tr.quiet = False
+                            log.write("recovered", cap.t_s, what=f"target {mac_str(fr.ta)} heard again")
                 snaps += agg.push(cap.nic, cap.t_s, fr)
             snaps += agg.flush(rel_t + tick_s)
             tw = timer.add("parse + handshake + aggregate", tw)
+            for tr in tracks.values():  # a proven target that stops transmitting
+                if not tr.quiet and tr.located_s is None and rel_t - max(tr.last_heard_s, tr.proven_s) > 15.0:
+                    tr.quiet = True
+                    log.write("fault", rel_t, what=f"target {mac_str(tr.mac)} silent for 15 s (out of range or "
+                              "stopped transmitting); its estimate ages, guidance holds then resumes the survey")
+                    faults_seen.append({"t_s": round(rel_t, 2), "what": f"target {mac_str(tr.mac)} silent"})
             # NIC health: every monitor hears its own AP's beacons at 10 Hz; nothing for 2 s = a silent NIC
             for nic, last in nic_last.items():
                 if rel_t - last > 2.0 and nic not in nic_silent:
@@ -217,28 +239,48 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
                 if not counters.get("_malformed_logged"):
                     faults_seen.append({"t_s": rel_t, "what": "malformed frames"})
                 counters["_malformed_logged"] = counters["malformed"]
-            # estimates
+            # estimates: every snapshot of the target being approached (up to 8 per tick); targets not being
+            # approached at most explore_rate_hz (their first directions, for the map and the queue)
+            used, per_tick = [], defaultdict(int)
+            for s in snaps:
+                tr = tracks.get(s.ta)
+                if tr is None:
+                    continue
+                if phase == "guide" and s.ta == target:
+                    if per_tick[s.ta] < 8:
+                        used.append(s)
+                        per_tick[s.ta] += 1
+                elif s.t_s - tr.last_est_s >= 1.0 / explore_rate_hz:
+                    used.append(s)
+                    tr.last_est_s = s.t_s
+            counters["snapshots_skipped"] += len(snaps) - len(used)
+            snaps = used
             if snaps and rep.pos_ned is not None:
                 tt = np.array([s.t_s for s in snaps])
                 rss = np.stack([s.rss_dbm for s in snaps])
                 rots = np.repeat(rep.rotation[None], len(snaps), axis=0)
                 ests = estimator.world(tt, rss, rots)
                 tw = timer.add("estimator", tw)
-                speed_now = float(np.linalg.norm(rep.vel_ned[:2]))
-                per_target = defaultdict(list)
                 for e in ests:
                     s = snaps[e.k]
                     tr = tracks.get(s.ta)
                     if tr is None:
                         continue
                     tr.snapshots += 1
-                    per_target[s.ta].append(e)
-                    slog.write("snapshot", e.t_s, tick_t_s=round(rel_t, 4), ta=mac_str(s.ta), seq=s.seq,
-                               rss_dbm=[None if v != v else float(v) for v in s.rss_dbm],
-                               rotation=np.round(rep.rotation, 6).ravel().tolist(),
-                               pos_ned=np.round(rep.pos_ned, 3).tolist(), speed_ms=speed_now)
-                for ta, lst in per_target.items():
-                    fusion.update(ta, sorted(lst, key=lambda x: x.t_s), speed_now)
+                    pending[s.ta].append((e, {"ta": mac_str(s.ta), "seq": s.seq,
+                                              "rss_dbm": [None if v != v else float(v) for v in s.rss_dbm],
+                                              "rotation": np.round(rep.rotation, 6).ravel().tolist(),
+                                              "pos_ned": np.round(rep.pos_ned, 3).tolist()}))
+            # fusion: the approached target every tick, the others once per decision period (batched)
+            if pending and rep.pos_ned is not None:
+                speed_now = float(np.linalg.norm(rep.vel_ned[:2]))
+                for ta in list(pending):
+                    if (phase == "guide" and ta == target) or rel_t - last_fused.get(ta, -math.inf) >= decide_s:
+                        lst = sorted(pending.pop(ta), key=lambda x: x[0].t_s)
+                        fusion.update(ta, [e for e, _ in lst], speed_now)
+                        last_fused[ta] = rel_t
+                        for e, d in lst:
+                            slog.write("snapshot", e.t_s, fused_t_s=round(rel_t, 4), speed_ms=speed_now, **d)
                 tw = timer.add("fusion", tw)
             # link health and injected MAVLink loss
             for f in mav_faults:
@@ -307,6 +349,7 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
                 elif cmd.kind == "lost":
                     tracks[target].lost_until_s = rel_t + 60.0
                     fusion.reset(target)
+                    pending.pop(target, None)
                     log.write("phase", rel_t, phase="explore", why=f"target {mac_str(target)} lost: {cmd.reason}")
                     phase, target = "explore", None
             # truth for scoring only: when did each victim come into working range?
@@ -336,18 +379,21 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
         ring.close()
 
     wall_s = time.perf_counter() - wall0
+    cpu_loop_s = time.process_time() - cpu_loop0
     targets = _score(sc, world, tracks, first_heard, truth_in_range, veh.center, 0.0)
     loop_s = sum(v for k, v in timer.s.items() if k != "startup")
     result = {
         "scenario": sc.meta.name, "seed": seed, "vehicle": vehicle, "beam": beam_desc,
         "sim_seconds": round(sim_s, 3), "wall_seconds": round(wall_s, 3),
-        "speedup": round(sim_s / max(loop_s, 1e-9), 1), "end": end_reason,
+        "speedup": round(sim_s / max(loop_s, 1e-9), 1), "loop_cpu_seconds": round(cpu_loop_s, 3),
+        "speedup_cpu": round(sim_s / max(cpu_loop_s, 1e-9), 1), "end": end_reason,
         "targets": targets,
         "discovered": sum(1 for x in targets if x["proven"] and x["victim"]),
         "located": sum(1 for x in targets if x["located_s"] is not None and x["victim"]),
         "victims": len(sc.victims),
         "false_targets": sum(1 for x in targets if x["proven"] and not x["victim"]),
-        "counters": {"frames": counters["frames"], "malformed": counters["malformed"], **world.counters,
+        "counters": {"frames": counters["frames"], "malformed": counters["malformed"],
+                     "snapshots_skipped": counters["snapshots_skipped"], **world.counters,
                      "aggregator": dict(agg.counters), "handshake": dict(tracker.counters)},
         "faults": faults_seen,
         "time_s": {k: round(v, 3) for k, v in timer.s.items()},

@@ -1,7 +1,7 @@
 """``wi2sar mission --replay DIR``: re-run a mission's decisions from its logs, without radio or vehicle.
 
 Reads the last run of ``mission.jsonl`` (start: plan, guidance parameters, layout/template), every logged
-snapshot (RSS, reported attitude and position, the tick it was processed in) and every logged decision;
+snapshot (RSS, reported attitude and position, the tick its estimate was fused in) and every logged decision;
 recomputes estimator -> fusion -> decision at each logged decision time with the same code, and compares
 the command (kind, velocity, located point) with what was logged.
 """
@@ -57,7 +57,7 @@ def replay(out_dir: str | Path) -> dict:
     ground = float(start.get("ground_down_m", 0.0))
     by_tick = defaultdict(list)
     for s in snaps:
-        by_tick[s["tick_t_s"]].append(s)
+        by_tick[s["fused_t_s"]].append(s)
     ticks = sorted(by_tick)
     ti = 0
     gstate, target = GuideState(), None
@@ -74,7 +74,7 @@ def replay(out_dir: str | Path) -> dict:
             for e in ests:
                 per[group[e.k]["ta"]].append(e)
             for ta, lst in per.items():
-                fusion.update(mac_bytes(ta), sorted(lst, key=lambda x: x.t_s), group[0].get("speed_ms", 0.0))
+                fusion.update(mac_bytes(ta), sorted(lst, key=lambda x: x.t_s), group[0]["speed_ms"])
         pos = np.array(dec["pos_ned"], float)
         if dec["phase"] == "guide":
             tgt = mac_bytes(dec["target"])

@@ -60,12 +60,17 @@ def riccati_bessel(x, n_max: int):
     d = log_derivative(x, n_max)
     ns = jnp.arange(1, n_max + 1)
 
-    def up_psi(psi_prev, nd):
+    def up_psi(carry, nd):
+        # upward recurrence where it is stable (n <= x), the log-derivative ratio beyond (n > x, no zeros)
+        psi_m2, psi_m1 = carry
         n, dn = nd
-        psi = psi_prev / (dn + n / x)
-        return psi, (psi, psi_prev)
+        upward = (2 * n - 1) / x * psi_m1 - psi_m2
+        ratio = psi_m1 / (dn + n / x)
+        psi = jnp.where(n <= x, upward, ratio)
+        return (psi_m1, psi), (psi, psi_m1)
 
-    _, (psi, psi_m1) = jax.lax.scan(up_psi, jnp.sin(x), (ns, d))
+    psi_minus1 = jnp.cos(x)  # x j_{-1}(x)
+    _, (psi, psi_m1) = jax.lax.scan(up_psi, (psi_minus1, jnp.sin(x)), (ns, d))
 
     def up_y(carry, n):
         y_m1, y = carry  # x y_{n-1}, x y_n

@@ -34,53 +34,44 @@ def mac_str(b: bytes) -> str:
     return ":".join(f"{x:02x}" for x in b)
 
 
+def _radiotap_plan(n: int) -> tuple[bytes, struct.Struct]:
+    """Fixed bytes (version, length, presence words) and the field Struct of a header with ``n`` chains."""
+    words = [(1 << 0) | (1 << 1) | (1 << 3) | ((1 << 5) | (1 << 29) | (1 << 31) if n else 0)]
+    words += [(1 << 5) | (1 << 11) | ((1 << 29) | (1 << 31) if k < n - 1 else 0) for k in range(n)]
+    off = 4 + 4 * len(words)
+    fmt = "<" + "x" * ((-off) % 8)
+    off += (-off) % 8 + 8 + 1  # TSFT (align 8), Flags
+    fmt += "QB" + "x" * (off % 2) + "HH"
+    off += off % 2 + 4
+    if n:
+        fmt += "b" + "bB" * n
+    st = struct.Struct(fmt)
+    total = 4 + 4 * len(words) + st.size
+    return struct.pack("<BBH", 0, 0, total) + b"".join(struct.pack("<I", w) for w in words), st
+
+
+_PLANS: dict[int, tuple[bytes, struct.Struct]] = {}
+
+
 def radiotap(tsft_us: int, freq_mhz: int, chains_dbm: list[int], fcs: bool = True) -> bytes:
     """Radiotap header with a combined signal and one namespace per chain (antenna index = chain order).
 
     ``chains_dbm``: per-chain dBm (int, -128 = no energy); an empty list gives the AP's own echo (no signal).
+    Alignment is relative to the header start (TSFT 8, Channel 2); the layout is compiled once per chain count.
     """
-    words = []
-    w0 = (1 << 0) | (1 << 1) | (1 << 3)
-    if chains_dbm:
-        w0 |= (1 << 5)
     n = len(chains_dbm)
-    if n:
-        w0 |= (1 << 29) | (1 << 31)
-    words.append(w0)
-    for k in range(n):
-        w = (1 << 5) | (1 << 11)
-        if k < n - 1:
-            w |= (1 << 29) | (1 << 31)
-        words.append(w)
-    head_len = 4 + 4 * len(words)
-    body = bytearray()
-    off = head_len
-
-    def align(a: int) -> None:
-        nonlocal off
-        pad = (-off) % a
-        body.extend(b"\x00" * pad)
-        off += pad
-
-    def put(fmt: str, *vals) -> None:
-        nonlocal off
-        b = struct.pack("<" + fmt, *vals)
-        body.extend(b)
-        off += len(b)
-
-    align(8)
-    put("Q", int(tsft_us) & 0xFFFFFFFFFFFFFFFF)
-    put("B", 0x10 if fcs else 0x00)
-    align(2)
-    chan_flags = 0x0100 | 0x0040 if freq_mhz > 4000 else 0x0080 | 0x0040
-    put("HH", int(freq_mhz), chan_flags)
+    plan = _PLANS.get(n)
+    if plan is None:
+        plan = _PLANS[n] = _radiotap_plan(n)
+    head, st = plan
+    chan_flags = (0x0100 | 0x0040) if freq_mhz > 4000 else (0x0080 | 0x0040)
+    vals = [int(tsft_us) & 0xFFFFFFFFFFFFFFFF, 0x10 if fcs else 0x00, int(freq_mhz), chan_flags]
     if n:
         valid = [c for c in chains_dbm if c > -128]
-        put("b", max(valid) if valid else -128)
+        vals.append(max(valid) if valid else -128)
         for k, c in enumerate(chains_dbm):
-            put("bB", int(c), k)
-    total = head_len + len(body)
-    return struct.pack("<BBH", 0, 0, total) + b"".join(struct.pack("<I", w) for w in words) + bytes(body)
+            vals += [int(c), k]
+    return head + st.pack(*vals)
 
 
 def dot11(ftype: int, subtype: int, addr1: bytes, addr2: bytes, addr3: bytes, seq: int, body: bytes = b"",

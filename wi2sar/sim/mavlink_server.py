@@ -178,6 +178,14 @@ class VehicleServer:
         """Both directions silent for duration_s of vehicle time (radio out of range)."""
         self.link_down_until_s = self.vehicle.t_s + duration_s
 
+    def inject_garbage(self, n_bytes: int = 512, seed: int = 0) -> None:
+        """Send n_bytes of random bytes (with MAVLink start markers sprinkled in) to the client."""
+        rng = np.random.default_rng(seed)
+        data = bytearray(rng.integers(0, 256, n_bytes, dtype=np.uint8).tobytes())
+        for i in range(0, n_bytes, 37):
+            data[i] = 0xFD
+        self.write(bytes(data))
+
     @property
     def link_up(self) -> bool:
         return self.vehicle.t_s >= self.link_down_until_s
@@ -308,7 +316,7 @@ class VehicleServer:
         tb = v.time_boot_ms
         m = self.mav
         if mid == 33:
-            lat, lon, alt = v.lla()
+            lat, lon, alt = v.reported_lla()
             hdg = int(math.degrees(v.yaw) * 100) % 36000
             return m.global_position_int_encode(tb, int(round(lat * 1e7)), int(round(lon * 1e7)),
                                                 int(round(alt * 1000)), int(round(-v.pos[2] * 1000)),
@@ -320,9 +328,10 @@ class VehicleServer:
             q = v.quaternion()
             return m.attitude_quaternion_encode(tb, *map(float, q), *map(float, v.rates), [0.0] * 4)
         if mid == 32:
-            return m.local_position_ned_encode(tb, *map(float, v.pos), *map(float, v.vel))
+            pos = v.pos + v.gps_err if v.params.gps_error_m > 0 else v.pos
+            return m.local_position_ned_encode(tb, *map(float, pos), *map(float, v.vel))
         if mid == 24:
-            lat, lon, alt = v.lla()
+            lat, lon, alt = v.reported_lla()
             return m.gps_raw_int_encode(int(v.t_s * 1e6), v.gps_fix_type, int(round(lat * 1e7)),
                                         int(round(lon * 1e7)), int(round(alt * 1000)), 80, 120,
                                         int(np.linalg.norm(v.vel[:2]) * 100), 0, 12 if v.gps_fix_type >= 3 else 3)

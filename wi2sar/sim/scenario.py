@@ -63,8 +63,11 @@ class Radio:
     quant_db: float = 1.0  # RSS reporting resolution
     shadowing_sigma_db: float = 4.0
     shadowing_corr_m: float = 20.0  # decorrelation distance (Gudmundson) of the drone-position field
-    rician_k_db: float = 10.0  # per-antenna Rician K factor in line of sight (the lens rejects most multipath)
-    foliage_k_db: float = 6.0  # K factor for a phone under canopy
+    # per-antenna fading and static gain errors, calibrated so the estimator's median PR on the artifact's
+    # flights re-flown in simulation matches the real flights (wi2sar.sim.fidelity; design/mission_study.py)
+    rician_k_db: float = 3.0  # per-antenna Rician K factor, phone in the open
+    foliage_k_db: float = 3.0  # K factor for a phone under canopy
+    antenna_gain_error_db: float = 3.0  # per-antenna static gain error of the built array (std)
 
 
 @dataclass(frozen=True)
@@ -261,6 +264,7 @@ def _check(s: Scenario, src: str) -> None:
     need(0 < r.quant_db <= 5, "[radio] quant_db", "a resolution in dB in (0, 5]")
     need(0 <= r.shadowing_sigma_db <= 20, "[radio] shadowing_sigma_db", "a standard deviation in dB in [0, 20]")
     need(r.shadowing_corr_m > 0, "[radio] shadowing_corr_m", "a positive distance in metres")
+    need(0 <= r.antenna_gain_error_db <= 10, "[radio] antenna_gain_error_db", "a std in dB in [0, 10]")
     need(-10 <= r.rician_k_db <= 40 and -10 <= r.foliage_k_db <= 40, "[radio] rician_k_db/foliage_k_db",
          "a K factor in dB in [-10, 40]")
     d = s.drone

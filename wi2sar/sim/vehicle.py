@@ -54,6 +54,10 @@ class VehicleParams:
     batt_low_pct: float | None = None  # BATT_LOW failsafe -> RTL (None: off)
     gcs_failsafe: str = "none"  # FS_GCS_ENABLE: "none", "rtl" or "rtl_unless_auto"
     gcs_timeout_s: float = 5.0  # FS_GCS_TIMEOUT
+    wind_ned_ms: tuple[float, float, float] = (0.0, 0.0, 0.0)  # steady wind: the vehicle leans into it
+    gps_error_m: float = 0.0  # std of the reported position's error (Gauss-Markov, gps_error_tau_s)
+    gps_error_tau_s: float = 60.0
+    seed: int = 0
 
 
 class VehicleTruth(NamedTuple):
@@ -131,6 +135,8 @@ class SimVehicle:
         self.failsafe = ""
         self.statustexts: list[tuple[int, str]] = []  # (severity, text) for the server to send
         self.events: list[tuple[float, str]] = []  # everything the autopilot did by itself
+        self._rng = np.random.default_rng(self.params.seed)
+        self.gps_err = self._rng.normal(0.0, self.params.gps_error_m, 3) * np.array([1.0, 1.0, 0.5])
 
     # ------------------------------------------------------------------ readiness
     @property
@@ -338,6 +344,10 @@ class SimVehicle:
         self.pos = np.array([px, py, pz])
         self._landing_detector(dt_s)
         self._update_attitude(dt_s)
+        if p.gps_error_m > 0:  # first-order Gauss-Markov position error (horizontal, half of it vertical)
+            a = math.exp(-dt_s / p.gps_error_tau_s)
+            sd = p.gps_error_m * math.sqrt(1 - a * a)
+            self.gps_err = a * self.gps_err + self._rng.normal(0.0, sd, 3) * np.array([1.0, 1.0, 0.5])
         self.t_s += dt_s
         if self.armed:
             self.flight_s += dt_s
@@ -541,7 +551,8 @@ class SimVehicle:
         if self.landed:
             R = _rotation_from_thrust((0.0, 0.0, -G_MS2), self.yaw)
         else:
-            vx, vy, vz = float(self.vel[0]), float(self.vel[1]), float(self.vel[2])
+            w = p.wind_ned_ms  # drag acts on the airspeed
+            vx, vy, vz = float(self.vel[0]) - w[0], float(self.vel[1]) - w[1], float(self.vel[2]) - w[2]
             k = p.drag_per_m * math.sqrt(vx * vx + vy * vy + vz * vz)
             # specific force the rotors make (NED): acceleration + drag compensation - gravity
             tx, ty = float(self.acc[0]) + k * vx, float(self.acc[1]) + k * vy
@@ -566,6 +577,14 @@ class SimVehicle:
 
     def quaternion(self) -> np.ndarray:
         return _quat_from_rotation(self.R)
+
+    def reported_lla(self) -> tuple[float, float, float]:
+        """What the autopilot reports (GPS/EKF): the truth plus the slowly varying GPS error."""
+        if self.params.gps_error_m <= 0:
+            return self.lla()
+        lat, lon, alt = self.frame.from_ned(self.pos[0] + self.gps_err[0], self.pos[1] + self.gps_err[1],
+                                            self.pos[2] + self.gps_err[2])
+        return float(lat), float(lon), float(alt)
 
     def lla(self) -> tuple[float, float, float]:
         lat, lon, alt = self.frame.from_ned(self.pos[0], self.pos[1], self.pos[2])

@@ -9,6 +9,7 @@ Truth (positions, MACs, association events) is exposed for scoring, never used b
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -63,9 +64,12 @@ class RadioWorld:
         self.freq_mhz = int(round(scenario.radio.freq_hz / 1e6))
         self.pose = Pose(np.zeros(3), np.eye(3))
         self.emit_beacons = True
+        self._cache: dict = {}
+        self.faulty_nics = any(f.kind == "nic-silent" for f in scenario.faults)
         self.out: list[Capture] = []
         self.counters = {"tx": 0, "captured": 0, "malformed_injected": 0, "silent_nic_drops": 0}
         half = max(scenario.area.width_m, scenario.area.height_m) / 2 + 100
+        self.gain_error_db = self.rng.normal(0.0, scenario.radio.antenna_gain_error_db, size=layout.n)
         self.stations: list[Station] = []
         self.shadow = []
         for v in scenario.victims:
@@ -104,15 +108,21 @@ class RadioWorld:
 
     # -- the channel -------------------------------------------------------------------------------------
     def _link_db(self, st: Station) -> tuple[np.ndarray, float]:
-        """Per-antenna large-scale RSS (N,) at the drone (no fading) and the slant distance."""
+        """Per-antenna large-scale RSS (N,) at the drone (no fading) and the slant distance (cached per step:
+        the pose is constant within a step)."""
         k = self.stations.index(st) if not hasattr(st, "_k") else st._k
+        hit = self._cache.get(k)
+        if hit is not None:
+            return hit
         rel = st.pos_ned - self.pose.pos_ned
         dist = float(np.linalg.norm(rel))
         u_world = rel / max(dist, 1e-6)
         u_body = self.pose.rotation.T @ u_world
         rss = ch.mean_rss_dbm(st.tx_power_dbm, rel, self.sc.radio.freq_hz, st.canopy_m, self.params)
         rss = rss + self.shadow[k](self.pose.pos_ned[0], self.pose.pos_ned[1])
-        return rss + self.beam.gains_db(u_body[None])[0], dist
+        out = (rss + self.beam.gains_db(u_body[None])[0] + self.gain_error_db, dist)
+        self._cache[k] = out
+        return out
 
     def antenna_rss_dbm(self, st: Station) -> np.ndarray:
         """One packet's true per-antenna RSS (N,) dBm, with Rician fading."""
@@ -123,23 +133,25 @@ class RadioWorld:
     def uplink(self, st: Station, t_s: float, mpdu: bytes, ack: bool = True) -> bool:
         """Transmit one MPDU from ``st``: every NIC may capture it; returns whether the serving AP decoded it."""
         self.counters["tx"] += 1
-        rss = self.antenna_rss_dbm(st)
+        rss = self.antenna_rss_dbm(st).tolist()
         r = self.sc.radio
+        sens, width, floor, quant = r.sensitivity_dbm, self.params.per_width_db, r.noise_floor_dbm, r.quant_db
         served = False
         serving = st.bssid if st.state == "connected" else None
-        for nic, idx in self.groups.items():
-            chains = rss[idx]
-            p = ch.decode_prob(np.max(chains), r.sensitivity_dbm, self.params.per_width_db)
-            if self.rng.random() >= p:
+        draws = self.rng.random(3 * len(self.groups)).tolist()
+        for j, (nic, idx) in enumerate(self.groups.items()):
+            chains = [rss[i] for i in idx]
+            x = (max(chains) - sens) / width
+            if draws[3 * j] >= 1.0 / (1.0 + math.exp(-min(max(x, -60.0), 60.0))):
                 continue
-            if self._nic_silent(nic, t_s):
+            if self.faulty_nics and self._nic_silent(nic, t_s):
                 self.counters["silent_nic_drops"] += 1
                 continue
-            q = ch.quantize_dbm(chains, r.noise_floor_dbm, r.quant_db)
-            if self.rng.random() < 0.15:  # iwlwifi sometimes reports only one chain
-                q[int(self.rng.integers(len(q)))] = ch.MISSING_DBM
-            jitter = float(self.rng.uniform(0.0001, 0.002))
-            self._emit(nic, t_s + jitter, F.radiotap(int((t_s + jitter) * 1e6), self.freq_mhz, q.tolist()) + mpdu)
+            q = [ch.MISSING_DBM if c < floor else int(min(max(round(c / quant) * quant, -127), 0)) for c in chains]
+            if draws[3 * j + 1] < 0.15:  # iwlwifi sometimes reports only one chain
+                q[int(draws[3 * j + 2] * len(q))] = ch.MISSING_DBM
+            t = t_s + 0.0001 + 0.0019 * draws[3 * j + 2]
+            self._emit(nic, t, F.radiotap(int(t * 1e6), self.freq_mhz, q) + mpdu)
             if serving is None or serving == self.bssids[nic]:
                 served = True
         return served and ack
@@ -203,6 +215,7 @@ class RadioWorld:
         """Advance every station over [t0, t1) with the drone at ``pose``; captures sorted by time."""
         self.pose = pose
         self.out = []
+        self._cache = {}
         for k, st in enumerate(self.stations):
             st._k = k
             st.advance(t0_s, t1_s, self)

@@ -22,6 +22,11 @@ Fit: B(theta, phi) = a(theta) + b(theta) sin(theta) cos(phi) + c(theta) sin^2(th
 b, c cubic B-splines in theta (smoothness-penalised); the sin factors keep B smooth on the sphere at
 the poles. Only cos terms: the sweep cannot tell the turntable's handedness, and the lens and mount are
 mirror-symmetric about the antenna's vertical plane. phi = 0 is the up side of the antenna (e1).
+
+Residuals (722 readings): axisymmetric 4.66 dB RMS (5.1 in the main lobe, theta < 60 deg), with
+cos(phi), cos(2 phi) terms 4.38 (4.57); the authors' back calibration 4.94 (5.38), no calibration 5.11.
+The default is axisymmetric: on the real flights the phi terms (fitted to one chamber mount) make the
+single-packet correlation worse (median PR 0.897 vs 0.921 on the shared subset).
 """
 
 from __future__ import annotations
@@ -165,7 +170,7 @@ def _design(theta_rad, phi_rad, knot_step_deg, harmonics):
     return np.concatenate(cols, axis=1), bas.shape[1]
 
 
-def fit_chamber(sweep: ChamberSweep, harmonics: int = 2, calibration: str = "joint", knot_step_deg: float = 15.0,
+def fit_chamber(sweep: ChamberSweep, harmonics: int = 0, calibration: str = "joint", knot_step_deg: float = 15.0,
                 smooth: float = 1.0) -> ChamberFit:
     """Least-squares fit of the smooth template model to the sweep (see module docstring).
 
@@ -200,8 +205,8 @@ def fit_chamber(sweep: ChamberSweep, harmonics: int = 2, calibration: str = "joi
     res = y - a @ sol
     main = s.theta_rad < np.radians(60)
     offsets = sol[nb:] if calibration == "joint" else np.zeros(ncol)
-    return ChamberFit(sol[:nb], offsets, res, float(np.sqrt(np.mean(res ** 2))), float(np.sqrt(np.mean(res[main] ** 2))),
-                      knot_step_deg, harmonics, calibration)
+    rms, rms_main = float(np.sqrt(np.mean(res ** 2))), float(np.sqrt(np.mean(res[main] ** 2)))
+    return ChamberFit(sol[:nb], offsets, res, rms, rms_main, knot_step_deg, harmonics, calibration)
 
 
 def evaluate_fit(fit: ChamberFit, theta_rad: np.ndarray, phi_rad: np.ndarray) -> np.ndarray:
@@ -211,7 +216,7 @@ def evaluate_fit(fit: ChamberFit, theta_rad: np.ndarray, phi_rad: np.ndarray) ->
     return (a @ fit.coef).reshape(theta_rad.shape)
 
 
-def template_from_chamber(path: str | Path, harmonics: int = 2, calibration: str = "joint",
+def template_from_chamber(path: str | Path, harmonics: int = 0, calibration: str = "joint",
                           knot_step_deg: float = 15.0, smooth: float = 1.0, dtheta_deg: float = 1.0,
                           dphi_deg: float = 5.0, layout_path: str | Path | None = None) -> Template:
     """Measured :class:`Template` (relative dB, peak 0 dB) from a chamber sheet; fit residual in ``meta``."""

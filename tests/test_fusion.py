@@ -1,0 +1,92 @@
+"""Causal world-frame fusion: synthetic targets with known truth, attitude changes, causality and resets."""
+
+import jax.numpy as jnp
+import numpy as np
+
+from wi2sar.doa import fusion as F
+from wi2sar.frames import great_circle_rad, rotation_from_euler, world_dir_from_bearing
+
+
+def _noisy(v, n, spread_rad, rng):
+    """n noisy unit vectors around v (approximately Gaussian tangent noise)."""
+    x = v + rng.normal(0, spread_rad, (n, 3))
+    return x / np.linalg.norm(x, axis=1, keepdims=True)
+
+
+def test_fusion_beats_single_snapshots_on_a_fixed_target():
+    rng = np.random.default_rng(1)
+    grid = F.make_grid(1500)
+    truth = world_dir_from_bearing(np.radians(70.0), np.radians(35.0))
+    obs = _noisy(truth, 30, 0.35, rng)
+    lls = np.stack([np.asarray(F.estimate_loglik(jnp.asarray(o), 3.0, grid)) for o in obs])
+    est = F.run_tracks(lls, np.arange(30.0), np.zeros(30), np.zeros(30, int), grid, F.FusionParams())
+    err_single = np.degrees(great_circle_rad(obs, truth[None]))
+    err_fused = np.degrees(great_circle_rad(est, truth[None]))
+    assert np.median(err_fused[10:]) < 0.5 * np.median(err_single[10:])
+
+
+def test_attitude_is_used_in_full_not_yaw_alone():
+    """The snapshot likelihood lives in the body frame; with 25-deg roll/pitch the world fusion stays on target."""
+    rng = np.random.default_rng(2)
+    grid = F.make_grid(2000)
+    truth = world_dir_from_bearing(np.radians(200.0), np.radians(30.0))
+    n = 20
+    eul = np.stack([rng.uniform(-25, 25, n), rng.uniform(-25, 25, n), rng.uniform(0, 360, n)], 1)
+    rot = rotation_from_euler(*np.radians(eul).T)
+    quat = np.stack([_quat(r) for r in rot])
+    lls = []
+    for k in range(n):
+        u_b = rot[k].T @ truth  # what the body-frame estimator sees
+        body = np.asarray(F.body_dirs(grid, quat[k]))  # (K, 3) world grid seen from the body
+        lls.append(8.0 * body @ u_b)
+    est = F.run_tracks(np.stack(lls), np.arange(n, dtype=float), np.zeros(n), np.zeros(n, int), grid,
+                       F.FusionParams())
+    assert np.degrees(great_circle_rad(est[-1], truth)) < 3.0
+    # yaw alone would put the evidence in the wrong place: the same likelihoods read with a level attitude
+    lvl = [np.asarray(F.body_dirs(grid, _quat(rotation_from_euler(0.0, 0.0, np.radians(e[2]))))) @ (r.T @ truth)
+           for e, r in zip(eul, rot, strict=True)]
+    est_yaw = F.run_tracks(8.0 * np.stack(lvl), np.arange(n, dtype=float), np.zeros(n), np.zeros(n, int), grid,
+                           F.FusionParams())
+    assert np.degrees(great_circle_rad(est_yaw[-1], truth)) > np.degrees(great_circle_rad(est[-1], truth))
+
+
+def _quat(r):
+    w = np.sqrt(max(1e-12, 1 + r[0, 0] + r[1, 1] + r[2, 2])) / 2
+    return np.array([w, (r[2, 1] - r[1, 2]) / (4 * w), (r[0, 2] - r[2, 0]) / (4 * w), (r[1, 0] - r[0, 1]) / (4 * w)])
+
+
+def test_causal_and_reset_on_gap_or_new_track():
+    rng = np.random.default_rng(3)
+    grid = F.make_grid(800)
+    lls = rng.normal(0, 3, (12, grid.dirs.shape[0]))
+    t = np.arange(12.0)
+    track = np.zeros(12, int)
+    full = F.run_tracks(lls, t, np.zeros(12), track, grid, F.FusionParams())
+    future = lls.copy()
+    future[8:] = rng.normal(0, 3, (4, grid.dirs.shape[0]))
+    prefix = F.run_tracks(future, t, np.zeros(12), track, grid, F.FusionParams())
+    np.testing.assert_array_equal(full[:8], prefix[:8])  # rows never see later packets
+    assert not np.allclose(full[8:], prefix[8:])
+    # a gap longer than max_gap_s restarts the filter: same answer as a fresh state
+    p = F.FusionParams(max_gap_s=5.0)
+    s = F.init(grid)
+    for k in range(5):
+        s, _ = F.update(s, jnp.asarray(lls[k]), float(k), 0.0, grid, p)
+    _, after_gap = F.update(s, jnp.asarray(lls[5]), 100.0, 0.0, grid, p)
+    _, fresh = F.update(F.init(grid), jnp.asarray(lls[5]), 100.0, 0.0, grid, p)
+    np.testing.assert_allclose(np.asarray(after_gap), np.asarray(fresh), atol=1e-12)
+    # separate tracks interleaved: each is filtered as if alone
+    inter = F.run_tracks(np.concatenate([lls[:6], lls[:6]]), np.r_[t[:6], t[:6]], np.zeros(12), np.r_[[0] * 6, [1] * 6],
+                         grid, p)
+    np.testing.assert_allclose(inter[:6], inter[6:], atol=1e-12)
+
+
+def test_motion_widens_the_prediction_and_float32_runs():
+    grid = F.make_grid(600, dtype=jnp.float32)
+    assert grid.dirs.dtype == jnp.float32
+    ll = jnp.asarray(10.0 * np.asarray(grid.dirs) @ world_dir_from_bearing(0.0, 0.6), jnp.float32)
+    s, _ = F.update(F.init(grid), ll, 0.0, 0.0, grid, F.FusionParams())
+    still, _ = F.update(s, jnp.zeros_like(ll), 2.0, 0.0, grid, F.FusionParams())
+    moving, _ = F.update(s, jnp.zeros_like(ll), 2.0, 15.0, grid, F.FusionParams())
+    assert still.logp.dtype == jnp.float32
+    assert float(jnp.max(moving.logp)) < float(jnp.max(still.logp)) < float(jnp.max(s.logp))

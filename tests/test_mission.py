@@ -1,0 +1,197 @@
+"""End to end: a short simulated mission through the real frame path, with faults; outputs; replay; live check."""
+
+import json
+import math
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+from wi2sar.mission.guide import GuideParams, GuideState, guide_step, zigzag
+from wi2sar.mission.estimation import WorldEstimate
+
+PSK = "test-only-passphrase-77"
+
+SCENARIO = f"""
+[scenario]
+name = "test-small-forest"
+duration_s = 400.0
+
+[area]
+center_lat_deg = 22.4029
+center_lon_deg = 114.2768
+width_m = 120.0
+height_m = 120.0
+
+[[vegetation]]
+name = "trees"
+kind = "forest"
+rect_m = [0.0, 0.0, 60.0, 60.0]
+canopy_height_m = 6.0
+
+[drone]
+layout = "{{layout}}"
+alt_m = 30.0
+speed_ms = 3.0
+
+[search]
+spacing_m = 60.0
+stop_elevation_deg = 78.0
+stop_count = 3
+guided_speed_ms = 3.0
+final_alt_m = 20.0
+max_targets = 1
+
+[[network]]
+name = "fam"
+ssid = "TestFamilyNet"
+passphrase = "{PSK}"
+
+[[victim]]
+name = "phone"
+network = "fam"
+east_m = 25.0
+north_m = 20.0
+power_mode = "active"
+
+[[bystander]]
+name = "other"
+ssid = "NotOurs"
+east_m = -20.0
+north_m = 10.0
+count = 2
+
+[[fault]]
+kind = "malformed-burst"
+start_s = 5.0
+count = 60
+
+[[fault]]
+kind = "nic-silent"
+nic = "TR60"
+start_s = 8.0
+duration_s = 12.0
+
+[[fault]]
+kind = "mavlink-loss"
+start_s = 25.0
+duration_s = 10.0
+
+[[fault]]
+kind = "victim-silent"
+start_s = 40.0
+duration_s = 25.0
+"""
+
+
+@pytest.fixture(scope="module")
+def mission(tmp_path_factory, root):
+    from wi2sar.mission.loop import run_mission
+    from wi2sar.sim.scenario import load_scenario
+
+    d = tmp_path_factory.mktemp("mission")
+    path = d / "s.toml"
+    path.write_text(SCENARIO.replace("{layout}", str(root / "lenses" / "layouts" / "paper-2024.json")))
+    out = d / "out"
+    res = run_mission(load_scenario(path), out, seed=4, progress=False)
+    return res, out
+
+
+def test_mission_locates_the_victim_and_only_the_victim(mission):
+    res, _ = mission
+    for key in ("sim_seconds", "wall_seconds", "targets"):
+        assert key in res
+    assert res["false_targets"] == 0 and res["victims"] == 1
+    (t,) = res["targets"]
+    assert set(t) >= {"id", "mac", "proven", "first_heard_s", "located_s", "lat", "lon", "error_m"}
+    assert t["proven"] and t["first_heard_s"] <= t["proven_s"]
+    assert t["located_s"] is not None and t["located_s"] > t["proven_s"]
+    assert t["error_m"] < 15.0
+    assert abs(t["lat"] - 22.4029) < 0.002 and abs(t["lon"] - 114.2768) < 0.002
+    assert res["counters"]["handshake"]["verified"] >= 1
+
+
+def test_mission_survives_and_logs_every_fault(mission):
+    res, out = mission
+    events = [json.loads(x) for x in (out / "mission.jsonl").read_text().splitlines()]
+    faults = " | ".join(e["what"] for e in events if e["event"] == "fault")
+    assert "NIC TR60 silent" in faults
+    assert "malformed frames rejected" in faults
+    assert "MAVLink link lost" in faults
+    recovered = " | ".join(e["what"] for e in events if e["event"] == "recovered")
+    assert "MAVLink link back" in recovered and "NIC TR60 reports frames again" in recovered
+    assert res["counters"]["malformed"] == res["counters"]["malformed_injected"] == 60
+    assert events[-1]["event"] == "end"
+
+
+def test_outputs_exist_parse_and_hold_no_secret(mission):
+    _, out = mission
+    for name in ("map.png", "timeline.png", "mission.geojson", "mission.kml", "result.json", "decisions.jsonl",
+                 "snapshots.jsonl"):
+        assert (out / name).stat().st_size > 0, name
+    gj = json.loads((out / "mission.geojson").read_text())
+    names = [f["properties"]["name"] for f in gj["features"]]
+    assert "flown track" in names and any(n.startswith("located") for n in names)
+    ET.parse(out / "mission.kml")
+    from wi2sar.runtime.pcap import read_frames
+
+    frames = [r for f in sorted(out.glob("frames-*.pcapng")) for r in read_frames(f)]
+    assert len(frames) > 10
+    for f in out.iterdir():
+        assert PSK.encode() not in f.read_bytes(), f.name
+
+
+def test_replay_reproduces_every_decision(mission):
+    from wi2sar.mission.replay import replay
+
+    res, out = mission
+    r = replay(out)
+    assert r["decisions"] > 20
+    assert r["mismatched"] == 0, r["first_mismatches"]
+    assert len(r["located"]) == 1
+
+
+def test_zigzag_covers_the_area_within_half_spacing():
+    plan = zigzag(400.0, 300.0, 133.0, 80.0)
+    assert np.all(plan[:, 2] == -80.0)
+    rng = np.random.default_rng(0)
+    pts = np.c_[rng.uniform(-150, 150, 3000), rng.uniform(-200, 200, 3000)]  # (north, east)
+    legs_e = np.unique(plan[:, 1])
+    assert np.max(np.min(np.abs(pts[:, 1:2] - legs_e[None]), axis=1)) <= 133.0 / 2 + 1e-9
+
+
+def test_guide_stops_when_the_phone_is_below_and_corrects_stop_geometry():
+    p = GuideParams(stop_el_rad=math.radians(80), stop_count=3)
+    pos = np.array([0.0, 0.0, -30.0])
+    el = math.radians(84.0)
+    st, cmds = GuideState(), []
+    for k in range(3):
+        est = WorldEstimate(float(k), math.radians(90.0), el, 0.9, np.zeros(3))
+        st, c = guide_step(st, est, float(k), pos, 0.0, p)
+        cmds.append(c)
+    assert [c.kind for c in cmds] == ["velocity", "velocity", "located"]
+    tgt = cmds[-1].target_ned_m
+    assert tgt[0] == pytest.approx(0.0, abs=1e-9) and tgt[1] == pytest.approx(30 / math.tan(el))
+    st, c = guide_step(GuideState(), None, 0.0, pos, 0.0, p)
+    assert c.kind == "hold"
+    _, c = guide_step(st, None, 100.0, pos, 0.0, p)
+    assert c.kind == "lost"
+
+
+def test_live_radio_without_radios_says_so_and_exits(tmp_path):
+    cfg = tmp_path / "onboard.toml"
+    cfg.write_text('[radio]\nchannel = 6\n[[networks]]\nssid = "X"\npassphrase_file = "/nonexistent"\n'
+                   '[nic_map.nics.TRa]\nap_interface = "wi2sartest0"\n')
+    p = subprocess.run([sys.executable, "-m", "wi2sar", "mission", "--radio", "live", "--config", str(cfg),
+                        "--dry-run"], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 3
+    assert "no Wi-Fi radios" in p.stderr and "wi2sartest0" in p.stderr
+    assert "hostapd" in p.stderr and "monwi2sartest0" in p.stderr  # the dry run lists the commands
+
+
+def test_cli_bad_input_is_one_line(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "wi2sar", "mission", "--scenario", str(tmp_path / "no.toml"),
+                        "--out", str(tmp_path / "o")], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and p.stderr.strip().count("\n") == 0 and "not found" in p.stderr

@@ -1,0 +1,102 @@
+"""Real-flight replay on the shared subset: yardsticks, world conversion, acceptance, the CLI."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from wi2sar.cli.main import main
+from wi2sar.doa import metrics
+from wi2sar.doa.flightlog import read_flightlog
+from wi2sar.doa.replay import replay, split_collections, summarize
+
+SUBSET = "data/fig11_direction_finding/fig11_dev_subset.csv"
+ONLINE = {"median_pr": 0.944, "median_error_deg": 19.3, "p80_error_deg": 39.7, "ambiguous_fraction": 0.040}
+AUTHORS_PER_PACKET_NOTES = {"median_pr": 0.927, "p80_error_deg": 70.0, "ambiguous_fraction": 0.106}
+
+
+@pytest.fixture(scope="module")
+def log(ae):
+    return read_flightlog(ae / SUBSET)
+
+
+def test_online_estimate_yardsticks(log):
+    ev = log.evaluated()
+    s = metrics.summary(log.log_score[ev])
+    assert s["rows"] == 1627
+    for k, v in ONLINE.items():
+        assert s[k] == pytest.approx(v, abs=0.0006 if k != "median_error_deg" and k != "p80_error_deg" else 0.06)
+    # the logs' own conversion (yaw only) reproduces their score column
+    b, e = metrics.world_from_body_yaw(log.log_az_deg, log.log_el_deg, log.euler_deg[:, 2])
+    np.testing.assert_allclose(metrics.pr(b, e, log.truth_az_deg, log.truth_el_deg)[ev], log.log_score[ev],
+                               atol=1e-9)
+    # the full attitude moves the answers by a few degrees (roll/pitch), and quaternion == Euler
+    bq, eq = metrics.world_from_body(log.log_az_deg, log.log_el_deg, quat=log.quat)
+    be, ee = metrics.world_from_body(log.log_az_deg, log.log_el_deg, euler_deg=log.euler_deg)
+    ok = ev & np.isfinite(log.log_az_deg)
+    d_qe = metrics.error_deg(metrics.pr(bq, eq, be, ee)[ok])
+    d_qy = metrics.error_deg(metrics.pr(bq, eq, b, e)[ok])
+    assert np.percentile(d_qe, 99) < 0.1 and 0.5 < np.median(d_qy) < 10
+
+
+def test_split_holds_out_whole_collections_with_both_layouts(log):
+    f = split_collections(log)
+    fold = np.array([f[c] for c in log.collection_id])
+    for j in (0, 1):
+        assert set(log.layout_id[fold == j]) == {0, 1}
+        assert not set(log.collection_id[fold == j]) & set(log.collection_id[fold != j])
+
+
+def test_single_packet_likelihood_beats_authors_per_packet(log):
+    res = replay(log, "single")
+    s = summarize(log, res)
+    assert metrics.beats(s, AUTHORS_PER_PACKET_NOTES), s
+    assert s["median_pr"] > 0.925 and s["fold0"]["rows"] + s["fold1"]["rows"] == log.evaluated().sum()
+
+
+def test_fused_beats_the_online_estimate(log):
+    res = replay(log, "fused")
+    s = summarize(log, res)
+    online = {k[len("baseline_"):]: v for k, v in s.items() if k.startswith("baseline_")}
+    assert metrics.beats(s, online), s
+    assert online["median_pr"] == pytest.approx(ONLINE["median_pr"], abs=6e-4)
+
+
+@pytest.mark.slow
+def test_hybrid_fusion_beats_authors_per_packet_and_online(log):
+    authors = summarize(log, replay(log, "authors"))
+    hybrid = summarize(log, replay(log, "fused", fuse_with="authors"))
+    assert metrics.beats(hybrid, authors)
+    assert metrics.beats(hybrid, {k[len("baseline_"):]: v for k, v in hybrid.items() if k.startswith("baseline_")})
+
+
+def test_cli_json_and_per_row_csv(ae, tmp_path, capsys):
+    flight = ae / "data/fig12_trajectory/fig12b_large_area_search.csv"
+    out = tmp_path / "rows.csv"
+    rc = main(["replay", str(flight), "--mode", "fused", "--noise", "default", "--out", str(out),
+               "--report", str(tmp_path / "rep"), "--json"])
+    assert rc == 0
+    d = json.loads(capsys.readouterr().out)
+    for k in ("rows", "median_pr", "median_error_deg", "p80_error_deg", "ambiguous_fraction", "baseline_median_pr",
+              "baseline_median_error_deg", "baseline_p80_error_deg", "baseline_ambiguous_fraction"):
+        assert k in d
+    assert d["rows"] == 336 and d["layout_rows"] == {"paper-2024": 336}
+    with open(out, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    with open(flight, newline="") as fh:
+        src = list(csv.DictReader(fh))
+    assert [r["block_index"] for r in rows] == [r["block_index"] for r in src]  # input order
+    pr = np.array([float(r["pr"]) for r in rows])
+    assert np.median(pr) == pytest.approx(d["median_pr"], abs=1e-3)
+    for r in rows[:20]:
+        assert 0 <= float(r["world_az_deg"]) < 360 and -15 < float(r["world_el_deg"]) <= 90
+    assert (tmp_path / "rep" / "pr_cdf.png").stat().st_size > 10_000
+
+
+def test_cli_errors_are_one_line(tmp_path, capsys):
+    bad = tmp_path / "x.csv"
+    bad.write_text("a,b\n1,2\n")
+    assert main(["replay", str(bad), "--json"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "missing column" in err[0]

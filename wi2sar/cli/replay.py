@@ -1,0 +1,87 @@
+"""``wi2sar replay FLIGHT.csv``: estimate every packet of a real flight log and score it against GPS truth.
+
+Prints one JSON object (``--json``) with rows, median_pr, median_error_deg, p80_error_deg, ambiguous_fraction
+and baseline_* (the log's own online estimate); ``--out`` writes one CSV row per input row, in input order.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+from wi2sar.errors import UserError
+
+DEFAULT_TEMPLATE = Path(__file__).resolve().parents[2] / "templates" / "wifi-5g-15cm-measured.npz"
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("replay", help="replay a real flight log through the estimator and score it",
+                       description=__doc__)
+    p.add_argument("flight", help="flight log CSV (artifact format, 57 or 54 columns)")
+    p.add_argument("--layout", help="layout file for every row (default: per row from rssi_header_raw tags, "
+                   "lenses/layouts/paper-2024.json or paper-2025-07-09.json)")
+    p.add_argument("--template", help="template .npz for --mode correlation (default: "
+                   "templates/wifi-5g-15cm-measured.npz when it exists, else the chamber-sheet fit)")
+    p.add_argument("--mode", default="fused", choices=("single", "fused", "authors", "correlation"),
+                   help="single: likelihood per packet; fused: causal world-frame filter (default); authors: "
+                   "the authors' algorithm per packet, no smoothing; correlation: template correlation per packet")
+    p.add_argument("--fuse-with", default="none", choices=("none", "authors"),
+                   help="fused mode: also fuse the authors' per-packet estimates (hybrid)")
+    p.add_argument("--noise", default="cv", help="noise model JSON, 'default' (wi2sar/doa/noise_default.json, "
+                   "fitted on the shared subset), or 'cv' (default: fitted on the other half of the collections)")
+    p.add_argument("--out", help="per-row CSV to write")
+    p.add_argument("--report", help="directory for tables and PR CDF plots")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from wi2sar.array.layout import load_layout
+    from wi2sar.doa import noise as noise_mod
+    from wi2sar.doa.flightlog import read_flightlog
+    from wi2sar.doa.replay import replay, summarize
+    from wi2sar.template.format import load_template
+
+    layouts = [load_layout(args.layout)] if args.layout else None
+    log = read_flightlog(args.flight, layouts)
+    print(f"replay: {log.rows} rows, layouts {log.layout_rows()}, floors {sorted(set(log.floors.values()))}",
+          file=sys.stderr)
+    template = None
+    if args.template:
+        template = load_template(args.template)
+    elif args.mode == "correlation" and DEFAULT_TEMPLATE.is_file():
+        template = load_template(DEFAULT_TEMPLATE)
+    if args.noise == "cv":
+        noise = "cv"
+    elif args.noise == "default":
+        noise = noise_mod.load_noise()
+    else:
+        noise = noise_mod.load_noise(args.noise)
+    res = replay(log, args.mode, noise, template, fuse_with=None if args.fuse_with == "none" else args.fuse_with)
+    out = {"mode": args.mode, "fuse_with": args.fuse_with, "noise": args.noise, **summarize(log, res)}
+    if args.out:
+        try:
+            with open(args.out, "w", newline="") as fh:
+                w = csv.writer(fh)
+                w.writerow(["collection_id", "block_index", "mac", "layout", "az_deg", "el_deg", "world_az_deg",
+                            "world_el_deg", "pr"])
+                for r in range(log.rows):
+                    w.writerow([log.collection_id[r], int(log.block_index[r]), log.mac[r],
+                                log.layouts[log.layout_id[r]].name,
+                                *(f"{v:.4f}" if np.isfinite(v) else "" for v in (res.az_deg[r], res.el_deg[r],
+                                                                                   res.world_az_deg[r],
+                                                                                   res.world_el_deg[r], res.pr[r]))])
+        except OSError as exc:
+            raise UserError(f"{args.out}: cannot write per-row CSV ({exc.strerror})") from None
+    if args.report:
+        from wi2sar.doa.report import write_report
+
+        write_report(args.report, log, {args.mode: res.pr}, out)
+    text = json.dumps(out, indent=None if args.json else 1)
+    print(text)
+    return 0

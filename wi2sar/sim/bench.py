@@ -1,0 +1,51 @@
+"""``wi2sar bench mission``: a 15-minute simulated mission with the full frame path, against real time.
+
+The baseline is the wall clock: the ratio is simulated seconds per wall second of the mission loop (startup,
+JAX compilation and the vehicle's 42 s pre-arm wait are reported separately). On a shared machine the wall
+ratio depends on the load (reported), so the ratio per CPU second of this process is reported beside it.
+The scenario is the paper's large-area search (five phones, bystanders, 2 m/s) with 100 m legs so the
+plan outlasts 15 minutes; the report says where the loop's time goes (radio world, parsing + handshake +
+aggregation, estimator, fusion, vehicle + MAVLink).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def run(args) -> dict:
+    from wi2sar.mission.loop import run_mission
+    from wi2sar.sim.scenario import load_scenario
+
+    sc = load_scenario(ROOT / "design" / "scenarios" / "paper-large-area.toml")
+    duration = 120.0 if getattr(args, "quick", False) else 900.0
+    sc = dataclasses.replace(sc, meta=dataclasses.replace(sc.meta, duration_s=duration),
+                             search=dataclasses.replace(sc.search, spacing_m=100.0))
+    with tempfile.TemporaryDirectory(prefix="wi2sar-bench-mission-") as out:
+        r = run_mission(sc, out, seed=0, progress=False, write_pictures=False)
+    loop = {k: v for k, v in r["time_s"].items() if k != "startup"}
+    loop_s = sum(loop.values())
+    return {
+        "bench": "mission",
+        "scenario": sc.meta.name,
+        "sim_seconds": r["sim_seconds"],
+        "loop_wall_seconds": round(loop_s, 3),
+        "startup_wall_seconds": r["time_s"].get("startup"),
+        "x_real_time": round(r["sim_seconds"] / max(loop_s, 1e-9), 1),
+        "loop_cpu_seconds": r["loop_cpu_seconds"],
+        "x_real_time_cpu": r["speedup_cpu"],
+        "load_average_1min": round(os.getloadavg()[0], 2),
+        "x_real_time_with_startup": round(r["sim_seconds"] / max(r["wall_seconds"], 1e-9), 1),
+        "time_share": {k: round(v / max(loop_s, 1e-9), 3) for k, v in loop.items()},
+        "time_s": r["time_s"],
+        "frames": r["counters"]["frames"],
+        "frames_per_wall_s": round(r["counters"]["frames"] / max(loop_s, 1e-9)),
+        "snapshots": r["counters"]["aggregator"]["snapshots"],
+        "discovered": r["discovered"],
+        "victims": r["victims"],
+    }
