@@ -166,3 +166,20 @@ def test_mount_rotation_maps_lens_to_body(setup):
     e = estimate(table, jnp.asarray(_rss(ta, look, u_lens)), jnp.ones((B, 10), bool))
     err = np.degrees(np.asarray(great_circle_rad(np.asarray(e.u), u_lens @ rot.T)))
     assert err.max() < 1.0
+
+
+def test_cone_restricts_search_to_the_power_centroid(setup):
+    ta, look, table = setup
+    u = _truth(B, 7)
+    y = jnp.asarray(_rss(ta, look, u))
+    m = jnp.ones((B, 10), bool)
+    free = estimate(table, y, m)
+    cone = estimate(table, y, m, cone_deg=45.0)  # monotone beam: centroid within ~41 deg, so lossless
+    np.testing.assert_allclose(np.asarray(cone.u), np.asarray(free.u), atol=1e-6)
+    # a tight cone keeps the answer within the cone around the centroid
+    tight = estimate(table, y, m, cone_deg=10.0)
+    from wi2sar.doa.estimator import power_centroid
+
+    c = np.stack([np.asarray(power_centroid(table, y[i], m[i])) for i in range(B)])
+    ang = np.degrees(np.asarray(great_circle_rad(np.asarray(tight.u), c)))
+    assert ang.max() < 10.0 + 3.0  # grid point inside the cone, refinement moves < 3 deg

@@ -90,3 +90,20 @@ def test_motion_widens_the_prediction_and_float32_runs():
     moving, _ = F.update(s, jnp.zeros_like(ll), 2.0, 15.0, grid, F.FusionParams())
     assert still.logp.dtype == jnp.float32
     assert float(jnp.max(moving.logp)) < float(jnp.max(still.logp)) < float(jnp.max(s.logp))
+
+
+def test_online_update_from_body_estimates_with_quaternion():
+    """The flight loop's path: body-frame (az, el) answers + attitude quaternion, one snapshot at a time."""
+    rng = np.random.default_rng(4)
+    grid = F.make_grid(1200)
+    truth = world_dir_from_bearing(np.radians(120.0), np.radians(40.0))
+    s = F.init(grid)
+    errs = []
+    for k in range(15):
+        e = np.radians([rng.uniform(-20, 20), rng.uniform(-20, 20), rng.uniform(0, 360)])
+        r = rotation_from_euler(*e)
+        u = _noisy(r.T @ truth, 1, 0.2, rng)[0]
+        az, el = np.degrees(np.arctan2(-u[1], u[0])), np.degrees(np.arcsin(u[2]))
+        s, est = F.update_estimate(s, az, el, _quat(r), float(k), 3.0, grid, kappa=5.0)
+        errs.append(np.degrees(great_circle_rad(np.asarray(est), truth)))
+    assert errs[-1] < 8.0 and int(s.n) == 15

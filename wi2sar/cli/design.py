@@ -61,7 +61,8 @@ def step_plots(ctx: dict) -> dict:
     s = ctx["pattern"]
     ctx["files"]["pattern_polar"] = str(polar_plot(s, ctx["out"] / "pattern_polar.png",
                                                    title=f"{ctx['spec'].name}: element probe, spec profile"))
-    curves = {"element, E plane": (s["theta_deg"], s["gain_e_db"]), "element, H plane": (s["theta_deg"], s["gain_h_db"])}
+    curves = {"element, E plane": (s["theta_deg"], s["gain_e_db"]),
+              "element, H plane": (s["theta_deg"], s["gain_h_db"])}
     for prof, sp in ctx["pattern_point"].items():
         curves[f"point probe, {prof} (axisym.)"] = (sp["theta_deg"], sp["gain_db"], "--")
     ctx["files"]["pattern_gain"] = str(gain_plot(curves, ctx["out"] / "pattern_gain.png",
@@ -161,12 +162,13 @@ def run_design(lens_path: str | Path, out_dir: str | Path, chamber: str | None =
         raise UserError(f"--chamber {chamber}: file not found")
     ctx = {"spec": load_lens(lens_path), "out": out, "chamber": chamber, "files": {}, "timings": {},
            "command": command}
-    bar = tqdm(STEPS[:-1], desc="design", file=sys.stderr, unit="step")
-    for name, fn in [*bar, STEPS[-1]]:
-        bar.set_postfix_str(name)
-        t0 = time.perf_counter()
-        ctx = fn(ctx)
-        ctx["timings"][name] = round(time.perf_counter() - t0, 2)
+    with tqdm(total=len(STEPS), desc="design", file=sys.stderr, unit="step") as bar:
+        for name, fn in STEPS:
+            bar.set_postfix_str(name)
+            t0 = time.perf_counter()
+            ctx = fn(ctx)
+            ctx["timings"][name] = round(time.perf_counter() - t0, 2)
+            bar.update()
     return ctx
 
 

@@ -21,12 +21,18 @@ class DirectionFinder:
 
     mount_rotation: (3, 3) lens->body rotation (default identity); floor_dbm: receiver floor, readings
     at or below it are censored (masked); grid: "fibonacci" (equal-area) or "azel"; spacing_deg: grid
-    step (refinement makes the answer sub-grid); levels: refinement levels; score: grid score function.
+    step (refinement makes the answer sub-grid); levels: refinement levels; score: grid score function;
+    offsets_db: (N,) per-antenna gain offsets (e.g. from :mod:`wi2sar.doa.calibrate`), subtracted from
+    the readings before the search; cone_deg: search only within this angle of the valid antennas'
+    power-weighted look direction (None: the whole hemisphere, the paper's search). Default 45: lossless
+    for monotone beams (that centroid is within 41 deg of the truth for the paper layouts), and on the
+    real flights it removes the front/back ambiguity the chamber template's back lobe causes (shared
+    subset, chamber template: ambiguous 16.2 % -> 3.5 %, p80 error 74 -> 39 deg, median PR 0.921 -> 0.934).
     """
 
     def __init__(self, template, layout, mount_rotation=None, floor_dbm: float | None = None,
                  grid: str = "fibonacci", spacing_deg: float = 3.0, levels: int = 3, score=None, dtype=None,
-                 offsets_db=None):
+                 offsets_db=None, cone_deg: float | None = 45.0):
         import jax.numpy as jnp
 
         from wi2sar.doa.estimator import build_table, correlation_score
@@ -39,6 +45,7 @@ class DirectionFinder:
         self.levels = int(levels)
         self.offsets_db = None if offsets_db is None else np.asarray(offsets_db, float).reshape(layout.n)
         self._packed = None
+        self.cone_deg = cone_deg
         self.score = score or correlation_score
         self.table = build_table(template_arrays(template), layout.look_dirs(), make_grid(grid, spacing_deg),
                                  spacing_deg, mount_rotation, dtype or jnp.float32)
@@ -69,7 +76,7 @@ class DirectionFinder:
         mask = valid_mask(y, floor)
         if self.offsets_db is not None:
             y = y - jnp.asarray(self.offsets_db, y.dtype)
-        return estimate(self.table, y, mask, score=self.score, levels=self.levels)
+        return estimate(self.table, y, mask, score=self.score, levels=self.levels, cone_deg=self.cone_deg)
 
     def _packed_fn(self):
         if self._packed is None:  # one jitted function per finder, the table closed over (least dispatch)
@@ -80,8 +87,8 @@ class DirectionFinder:
 
             table = self.table
             off = None if self.offsets_db is None else jnp.asarray(self.offsets_db, table.gains.dtype)
-            score, levels = self.score, self.levels
-            self._packed = jax.jit(lambda y, floor: packed(table, y, floor, off, score, levels))
+            score, levels, cone = self.score, self.levels, self.cone_deg
+            self._packed = jax.jit(lambda y, floor: packed(table, y, floor, off, score, levels, cone_deg=cone))
         return self._packed
 
     def estimate(self, rss_dbm, floor_dbm: float | None = None):

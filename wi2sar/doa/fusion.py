@@ -7,7 +7,9 @@ with the full vehicle attitude (the caller rotates the world grid into the body 
 Only past and present snapshots enter; a time gap (or a new collection/target, handled by the caller) resets.
 
 API in the optax style: ``grid = make_grid(n)``, ``state = init(grid)``,
-``state, est = update(state, loglik, t_s, speed_ms, grid, params)`` with ``est`` the (3,) NED unit vector.
+``state, est = update(state, loglik, t_s, speed_ms, grid, params)`` with ``est`` the (3,) NED unit vector and
+``loglik`` (K,) over ``grid.dirs`` (use :func:`body_dirs` to evaluate a body-frame model with the attitude), or
+``update_estimate(state, az_deg, el_deg, quat, t_s, speed_ms, grid)`` from any estimator's body-frame answer.
 Hand-written because no library offers a jit-friendly histogram filter on the sphere.
 """
 
@@ -83,20 +85,34 @@ def update(state: FusionState, loglik, t_s, speed_ms, grid: FusionGrid, params: 
     """One causal step. loglik: (K,) log-likelihood of the new snapshot over ``grid.dirs``; t_s: its time (s);
     speed_ms: vehicle ground speed. Returns (new state, (3,) posterior-mean NED direction)."""
     dt = t_s - state.t_s
-    fresh = (state.n == 0) | ~(dt >= 0) | (dt > params.max_gap_s)
+    # time running backwards by more than clock jitter (1 s; float32 rounds large timestamps) also resets
+    fresh = (state.n == 0) | ~(dt >= -1.0) | (dt > params.max_gap_s)
     prior = jnp.zeros_like(state.logp) if log_prior is None else log_prior
     prior = prior - jax.scipy.special.logsumexp(prior)
-    dt = jnp.where(fresh, 0.0, dt)
+    dt = jnp.where(fresh, 0.0, jnp.maximum(dt, 0.0))
     var = params.min_var_rad2 + params.q_rad2_s * dt + (speed_ms * dt / params.range_m) ** 2
     kern = jnp.exp((grid.cos - 1.0) / var)
     kern = kern / jnp.sum(kern, axis=1, keepdims=True)
     m = jnp.max(state.logp)
-    pred = jnp.log(jnp.maximum(kern.T @ jnp.exp(state.logp - m), 1e-300)) + m
+    pred = jnp.log(jnp.maximum(kern.T @ jnp.exp(state.logp - m), jnp.finfo(kern.dtype).tiny)) + m
     pred = jnp.where(fresh, prior, pred)
     post = pred + params.beta * loglik
     post = post - jax.scipy.special.logsumexp(post)
     new = FusionState(post, jnp.asarray(t_s, state.t_s.dtype), jnp.where(fresh, 1, state.n + 1).astype(jnp.int32))
     return new, mean_direction(post, grid.dirs)
+
+
+def update_estimate(state: FusionState, az_deg, el_deg, quat, t_s, speed_ms, grid: FusionGrid,
+                    params: FusionParams | None = None, kappa: float = 6.0, log_prior=None):
+    """Online step from any estimator's body-frame answer (az CCW from nose, el depression, degrees): rotated into
+    the world with the attitude quaternion (w, x, y, z, body->NED), then a vMF likelihood of concentration kappa.
+    Returns (new state, (3,) NED direction)."""
+    from wi2sar.frames import dir_from_azel, rotation_from_quaternion
+
+    dt = grid.dirs.dtype
+    u = dir_from_azel(jnp.radians(jnp.asarray(az_deg, dt)), jnp.radians(jnp.asarray(el_deg, dt)))
+    v = rotation_from_quaternion(jnp.asarray(quat, dt)) @ u
+    return update(state, estimate_loglik(v, kappa, grid), t_s, speed_ms, grid, params or FusionParams(), log_prior)
 
 
 def body_dirs(grid: FusionGrid, quat) -> jax.Array:

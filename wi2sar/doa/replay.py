@@ -86,7 +86,7 @@ def estimate_single(log: FlightLog, model: NoiseModel, rows: np.ndarray, n_grid:
 
 
 def estimate_fused(log: FlightLog, model: NoiseModel, rows: np.ndarray, params: fusion.FusionParams = DEFAULT_PARAMS,
-                   n_grid: int = 1200, extra: tuple | None = None) -> np.ndarray:
+                   n_grid: int = 1000, extra: tuple | None = None) -> np.ndarray:
     """(len(rows), 3) NED posterior-mean direction of the causal filter, per (collection, target) track.
 
     extra: optional (dirs (len(rows), 3) NED, kappa) per-packet point estimates of another estimator, each added

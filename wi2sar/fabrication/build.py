@@ -257,7 +257,7 @@ def build_lens_mesh(spec: LensSpec, out_path: str | Path, options: BuildOptions 
                                           f"{spec.name}: graded sheet gyroid, {h:g} mm mesh")
         del solid
     lattice_shells = [s for s in shells if not s.in_skin and s.r_inner_mm >= a - 1e-9]
-    max_err = max((abs(s.error) for s in lattice_shells), default=float("nan"))
+    max_err = max((abs(s.error) for s in lattice_shells), default=None)  # None: no shell beyond one cell
     slicer = None
     if opts.slice:
         from wi2sar.fabrication.slicer import slice_mesh

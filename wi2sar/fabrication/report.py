@@ -52,7 +52,7 @@ class PrintReport:
     min_wall_mm: float
     walls: dict
     shells: list[Shell]
-    max_shell_error: float  # over lattice shells from one cell out to the skin
+    max_shell_error: float | None  # over lattice shells from one cell out to the skin
     checks: MeshChecks
     file_bytes: int
     seconds: float
@@ -80,7 +80,7 @@ class PrintReport:
                  f"- mesh: manifold {self.checks.manifold_status}, watertight {self.checks.watertight}, "
                  f"winding consistent {self.checks.winding_consistent}, bodies {self.checks.bodies}, "
                  f"cavities {self.checks.cavities}, degenerate faces {self.checks.degenerate_faces}",
-                 f"- worst lattice shell error {self.max_shell_error:+.4f}; built in {self.seconds:.1f} s"]
+                 f"- worst lattice shell error {_fmt(self.max_shell_error)}; built in {self.seconds:.1f} s"]
         if self.slicer:
             s = self.slicer
             lines.append(f"- PrusaSlicer: print time {s['print_time']}, filament {s['filament_mm'] / 1000:.1f} m "
@@ -93,6 +93,10 @@ class PrintReport:
             lines.append(f"| {s.r_inner_mm:.1f} | {s.r_outer_mm:.1f}{tag} | {s.target_fraction:.4f} | "
                          f"{s.achieved_fraction:.4f} | {s.error:+.4f} |")
         return "\n".join(lines) + "\n"
+
+
+def _fmt(x: float | None) -> str:
+    return "n/a" if x is None else f"{x:+.4f}"
 
 
 def shell_edges_mm(radius_mm: float, skin_mm: float, width_mm: float = 5.0) -> np.ndarray:

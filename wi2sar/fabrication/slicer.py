@@ -26,10 +26,10 @@ class SliceResult:
 
 
 def slicer_args(nozzle_mm: float, filament_diameter_mm: float, layer_mm: float = 0.2) -> list[str]:
-    """Settings for a lattice lens: solid walls (100 % infill), Arachne single-line thin walls."""
+    """Settings for a lattice lens: solid walls (100 % rectilinear infill), Arachne single-line thin walls."""
     return ["--nozzle-diameter", f"{nozzle_mm:g}", "--filament-diameter", f"{filament_diameter_mm:g}",
             "--layer-height", f"{layer_mm:g}", "--first-layer-height", f"{layer_mm:g}",
-            "--fill-density", "100%", "--perimeter-generator", "arachne", "--perimeters", "1",
+            "--fill-density", "100%", "--fill-pattern", "rectilinear", "--perimeter-generator", "arachne", "--perimeters", "1",
             "--bed-shape", "0x0,300x0,300x300,0x300", "--center", "150,150"]
 
 
