@@ -34,7 +34,7 @@ def main(argv=None) -> int:
     ap.add_argument("--noise", choices=("fit", "replay"), default=None,
                     help="fit: Gaussian sigma fitted here on the flight residuals against the template; replay: "
                          "wi2sar.doa.noise's Student-t fit (default: replay for flight-profile, else fit)")
-    ap.add_argument("--global-weight", type=float, default=0.0, help="weight of the posterior-RMS error term")
+    ap.add_argument("--global-weight", type=float, default=5.0, help="weight of the posterior-RMS error term")
     ap.add_argument("--trials", type=int, default=3000)
     ap.add_argument("--doa-trials", type=int, default=1000, help="trials for the DirectionFinder column (0: skip)")
     ap.add_argument("--steps", type=int, default=300)

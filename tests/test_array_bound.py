@@ -95,3 +95,16 @@ def test_two_antennas_are_always_ambiguous():
     s = np.asarray(signatures(gain, six, jnp.asarray(u)))
     np.testing.assert_allclose(np.linalg.norm(s, axis=1), 1.0, rtol=1e-6)
     np.testing.assert_allclose(s.sum(1), 0.0, atol=1e-9)
+
+
+def test_posterior_error_limits():
+    from wi2sar.array.ambiguity import posterior_error
+
+    gain = gaussian_gain_fn(60.0)
+    look = jnp.concatenate([ring(6, 60.0), jnp.array([[0.0, 0.0, 1.0]])])
+    v = jnp.asarray(hemisphere_grid(4000))
+    nadir = jnp.array([[0.0, 0.0, 1.0]])
+    # flat posterior (sigma -> inf) over a uniform hemisphere: mean chord^2 = 2 (1 - u . E[v]) = 2 (1 - 1/2) = 1
+    np.testing.assert_allclose(float(posterior_error(gain, look, nadir, v, 1e6)[0]), 1.0, rtol=2e-3)
+    # sharp posterior (sigma -> 0) at a truth on the grid: zero
+    assert float(posterior_error(gain, look, v[:5], v, 1e-3).max()) < 1e-6

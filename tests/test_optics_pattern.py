@@ -56,8 +56,9 @@ def test_point_probe_matches_the_notes_treams_table(profile, gain, hpbw_e, hpbw_
 def test_float32_agrees_with_float64():
     cfg = default_config(R, F, "element")
     p = OpticsParams(radius_m=R, freq_hz=F, floor=1.25, skin_m=5e-4, loss_tangent=0.01)
-    g64 = pattern_db(as_arrays(p, jnp.float64), THETA, cfg)
-    g32 = pattern_db(as_arrays(p, jnp.float32), THETA.astype(jnp.float32), cfg)
+    pat = jax.jit(pattern_db, static_argnums=2)
+    g64 = pat(as_arrays(p, jnp.float64), THETA, cfg)
+    g32 = pat(as_arrays(p, jnp.float32), THETA.astype(jnp.float32), cfg)
     assert g32.dtype == jnp.float32
     np.testing.assert_allclose(np.asarray(g32)[:90], np.asarray(g64)[:90], atol=0.05)
 

@@ -32,6 +32,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="on-axis level above the receiver floor; weaker antennas count as unheard (default 25; "
                         "<= 0: all heard)")
     o.add_argument("--ambiguity-weight", type=float, default=10.0, help="deg of objective per unit correlation")
+    o.add_argument("--global-weight", type=float, default=0.0,
+                   help="weight of the posterior-RMS (global error) term; 5 suits flight-like noise (default 0)")
     o.add_argument("--min-el-deg", type=float, default=-15.0,
                    help="horizon limit: no antenna looks above the horizon by more than -this (default -15)")
     o.add_argument("--mount-keepout-deg", type=float, default=15.0,
@@ -79,7 +81,7 @@ def _optimize(args: argparse.Namespace) -> int:
     template, model = _template_arg(args.template, spec)
     cons = constraints_for(spec, args.min_el_deg, args.mount_keepout_deg)
     obj = Objective(sigma_db=args.sigma_db, margin_db=args.margin_db if args.margin_db > 0 else None,
-                    ambiguity_weight_deg=args.ambiguity_weight)
+                    ambiguity_weight_deg=args.ambiguity_weight, global_weight=args.global_weight)
     init = load_layout(args.init) if args.init else None
     layout, report = optimize_layout(spec, template, args.antennas, steps=args.steps, learning_rate=args.lr,
                                      seed=args.seed, constraints=cons, objective=obj, model=model, init=init,

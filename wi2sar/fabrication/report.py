@@ -140,16 +140,24 @@ def measure_shells(solid: m3d.Manifold, edges_mm: np.ndarray, targets: np.ndarra
 
 def mesh_checks(tm) -> MeshChecks:
     """Topology of a loaded trimesh mesh: watertight, winding, bodies/cavities by signed volume, degenerate."""
-    import trimesh
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
 
     from wi2sar.fabrication.export import manifold_from_trimesh
 
     status = manifold_from_trimesh(tm).status()
-    labels = trimesh.graph.connected_component_labels(tm.face_adjacency, node_count=len(tm.faces))
-    v = tm.vertices[tm.faces]
+    f = np.asarray(tm.faces)
+    n = len(tm.vertices)
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]]])  # components over shared vertices (closed surfaces)
+    _, vlabel = connected_components(coo_matrix((np.ones(len(e), np.int8), (e[:, 0], e[:, 1])), shape=(n, n)),
+                                     directed=False)
+    labels = vlabel[f[:, 0]]
+    del e
+    v = tm.vertices[f]
     sv = np.einsum("ij,ij->i", v[:, 0], np.cross(v[:, 1], v[:, 2])) / 6.0
     comp = np.bincount(labels, weights=sv)
-    area = tm.area_faces
+    area = 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
+    del v
     return MeshChecks(str(status).split(".")[-1], bool(tm.is_watertight), bool(tm.is_winding_consistent),
                       int((comp > 0).sum()), int((comp < 0).sum()), int((area < 1e-9).sum()))
 

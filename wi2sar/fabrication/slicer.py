@@ -25,11 +25,14 @@ class SliceResult:
                 "filament_mm": self.filament_mm, "filament_cm3": self.filament_cm3, "slicer_seconds": self.seconds}
 
 
-def slicer_args(nozzle_mm: float, filament_diameter_mm: float, layer_mm: float = 0.2) -> list[str]:
-    """Settings for a lattice lens: solid walls (100 % rectilinear infill), Arachne single-line thin walls."""
+def slicer_args(nozzle_mm: float, filament_diameter_mm: float, layer_mm: float = 0.2,
+                generator: str = "classic") -> list[str]:
+    """Settings for a lattice lens: solid walls (100 % rectilinear fill), one perimeter, thin walls kept
+    (classic + thin_walls: Arachne is the better single-line printer but ran > 10 min on a 5 cm lens)."""
     return ["--nozzle-diameter", f"{nozzle_mm:g}", "--filament-diameter", f"{filament_diameter_mm:g}",
             "--layer-height", f"{layer_mm:g}", "--first-layer-height", f"{layer_mm:g}",
-            "--fill-density", "100%", "--fill-pattern", "rectilinear", "--perimeter-generator", "arachne", "--perimeters", "1",
+            "--fill-density", "100%", "--fill-pattern", "rectilinear", "--perimeter-generator", generator,
+            "--thin-walls", "--perimeters", "1",
             "--bed-shape", "0x0,300x0,300x300,0x300", "--center", "150,150"]
 
 

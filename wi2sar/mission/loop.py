@@ -27,6 +27,8 @@ import numpy as np
 from wi2sar.errors import UserError
 from wi2sar.sim.scenario import Scenario
 
+NLOS_EXCESS_DB = 15.75  # the artifact's NLoS working ranges (fitted, wi2sar.sim.channel_fit.fit_air)
+
 
 @dataclass
 class Track:
@@ -113,6 +115,8 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
     tracker = HandshakeTracker({n.ssid.encode(): wpa.pmk(n.passphrase, n.ssid) for n in sc.networks})
     agg = SnapshotAggregator(nmap, layout, timeout_s=0.05, accept=registry.proven)
     ring = PcapngRing(out, list(world.nic_ids), prefix="frames")
+    range_los_m = working_range_m(15.0, sc.radio.sensitivity_dbm, sc.radio.freq_hz)
+    range_nlos_m = working_range_m(15.0, sc.radio.sensitivity_dbm, sc.radio.freq_hz, excess_db=NLOS_EXCESS_DB)
     reliable = sc.search.reliable_range_m or working_range_m(15.0, sc.radio.sensitivity_dbm, sc.radio.freq_hz)
     spacing = sc.search.spacing_m or 2 * math.sqrt(max(reliable**2 - sc.drone.alt_m**2, 1.0))
     plan = zigzag(sc.area.width_m, sc.area.height_m, spacing, sc.drone.alt_m)
@@ -352,11 +356,12 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
                     pending.pop(target, None)
                     log.write("phase", rel_t, phase="explore", why=f"target {mac_str(target)} lost: {cmd.reason}")
                     phase, target = "explore", None
-            # truth for scoring only: when did each victim come into working range?
+            # truth for scoring only: when did the drone enter each victim's working range (the paper's
+            # discovery latency: the artifact's fitted ranges, Fig. 10c, LoS or under canopy)?
             for st in world.stations:
                 if st.victim and st.name not in truth_in_range:
-                    base, _ = world._link_db(st)
-                    if float(np.max(base)) >= sc.radio.sensitivity_dbm:
+                    rng_m = range_nlos_m if st.canopy_m > 0 else range_los_m
+                    if float(np.linalg.norm(st.pos_ned - pos_true)) <= rng_m:
                         truth_in_range[st.name] = rel_t
             tw = time.perf_counter()
             veh.advance(tick_s)

@@ -7,8 +7,9 @@ H plane: phi = 90 deg. Gains are relative to the same antenna in free space (vac
 
 Probes:
 - ``point``: the field component along the incident polarisation x at r = 1.02 R (the treams reference);
-- ``element``: the spec's receive element -- a w x l patch on the sphere, long side along the surface
-  projection of the polarisation, integrating the tangential field coherently (n_len x n_wid samples),
+- ``element``: the spec's receive element -- a w x l patch on the sphere, long side along the focal
+  element's polarisation axis rotated with it (e_theta in the E plane, x in the H plane), integrating the
+  tangential field coherently (n_len x n_wid samples),
   times the element pattern  back + (1 - back) max(cos theta, 0)^exponent  (theta from the inward normal;
   power), which folds the element's own directivity into the composite beam.
 """
@@ -62,14 +63,14 @@ def gain_db(p: OpticsParams, theta, phi, cfg: PatternConfig):
     r_p = cfg.probe_factor * p.radius_m
     st, ct, sp, cp = jnp.sin(theta), jnp.cos(theta), jnp.sin(phi), jnp.cos(phi)
     centre = jnp.stack([st * cp, st * sp, ct], -1)  # (..., 3)
-    xhat = jnp.array([1.0, 0.0, 0.0], dtype=centre.dtype)
     if cfg.probe == "point":
         field = total_field(coef, r_p, centre)
         return 10.0 * jnp.log10(jnp.abs(field[..., 0]) ** 2 + 1e-30)
     if cfg.probe != "element":
         raise ValueError(f"probe must be 'point' or 'element', got {cfg.probe!r}")
-    t1 = xhat - jnp.sum(xhat * centre, -1, keepdims=True) * centre  # long side: projected polarisation
-    t1 = t1 / jnp.linalg.norm(t1, axis=-1, keepdims=True)
+    # long side: the focal element's x axis carried along the great circle z -> centre (the rotation that
+    # maps the moved-antenna picture back to a fixed antenna and an incident wave from theta)
+    t1 = jnp.stack([ct + sp**2 * (1 - ct), -sp * cp * (1 - ct), -cp * st], -1)
     t2 = jnp.cross(centre, t1)
     s_len = ((jnp.arange(cfg.n_len, dtype=centre.dtype) + 0.5) / cfg.n_len - 0.5) * p.element_length_m / r_p
     s_wid = ((jnp.arange(cfg.n_wid, dtype=centre.dtype) + 0.5) / cfg.n_wid - 0.5) * p.element_width_m / r_p
