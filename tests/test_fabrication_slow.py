@@ -29,7 +29,7 @@ def test_default_lens_is_a_closed_manifold_with_shells_on_target(tmp_path):
 @pytest.mark.slow
 @pytest.mark.skipif(shutil.which("prusa-slicer") is None, reason="prusa-slicer not installed")
 def test_prusaslicer_slices_the_stl_and_the_report_shows_it(tmp_path):
-    spec = load_lens(ROOT / "lenses/wifi-5g-15cm.toml").with_overrides(radius_m=0.025)
+    spec = load_lens(ROOT / "lenses/wifi-5g-15cm.toml").with_overrides(radius_m=0.020)
     rep = build_lens_mesh(spec, tmp_path / "lens.stl", slice=True, progress=False)
     s = rep.slicer
     assert s is not None and s["print_time_s"] > 60 and s["filament_mm"] > 0

@@ -47,19 +47,26 @@ def ambiguity(gain_fn: GainFn, look_dirs, u, v, mask, tau: float | None = None):
     return tau * (lse - jnp.log(jnp.sum(mask, axis=-1)))
 
 
-def posterior_error(gain_fn: GainFn, look_dirs, u, v, sigma_db: float):
+def posterior_error(gain_fn: GainFn, look_dirs, u, v, sigma_db: float, heard=None):
     """Global (non-local) error surrogate: posterior RMS angle (rad) of a noise-free snapshot, (M,).
 
     For truth u_m and candidates v_k (a grid covering the search region), the offset-eliminated distance
     D_mk = min_c |g(u_m) - g(v_k) - c|^2 gives the likelihood exp(-D / (2 sigma^2)) of v_k; the posterior RMS
     of angle(u_m, v_k) under it is small only when every far candidate is well separated (no ambiguity) and
     near ones fall off quickly (large Fisher information) -- the smooth counterpart of the ML grid search.
+    heard: optional (M, N) weights in [0, 1] of the antennas heard at the truth (censoring at the receiver
+    floor: an antenna below it carries no signal, so it neither separates nor confuses candidates).
     """
     gu = gain_fn(look_dirs, u)
     gv = gain_fn(look_dirs, v)
     delta = gu[:, None, :] - gv[None, :, :]  # (M, K, N)
-    delta = delta - jnp.mean(delta, axis=-1, keepdims=True)
-    d2 = jnp.sum(delta * delta, axis=-1)
+    if heard is None:
+        delta = delta - jnp.mean(delta, axis=-1, keepdims=True)
+        d2 = jnp.sum(delta * delta, axis=-1)
+    else:
+        h = heard[:, None, :]
+        delta = delta - jnp.sum(h * delta, axis=-1, keepdims=True) / (jnp.sum(h, axis=-1, keepdims=True) + 1e-12)
+        d2 = jnp.sum(h * delta * delta, axis=-1)
     logw = -d2 / (2.0 * sigma_db**2)
     w = jnp.exp(logw - jnp.max(logw, axis=-1, keepdims=True))
     cosang = jnp.clip(u @ v.T, -1.0, 1.0)

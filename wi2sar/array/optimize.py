@@ -39,7 +39,7 @@ import optax
 
 from wi2sar.array.ambiguity import ambiguity, far_mask, posterior_error
 from wi2sar.array.beam import GainFn, ModelBeam, model_gain_fn, template_gain_fn
-from wi2sar.array.bound import aggregate_rad, bound_map, hemisphere_grid, summary_deg
+from wi2sar.array.bound import aggregate_rad, bound_map, heard_weights, hemisphere_grid, summary_deg
 from wi2sar.array.layout import Layout
 from wi2sar.errors import UserError
 from wi2sar.frames import azel_from_dir, dir_from_azel, rotation_from_euler
@@ -75,7 +75,11 @@ class Objective:
     n_dirs: int = 400
     n_truth_amb: int = 150
     n_cand_amb: int = 500
-    global_weight: float = 0.0  # weight of the posterior-RMS (global error) term, deg per deg
+    global_weight: float = 0.0  # weight of the posterior-error (global error) term, deg per deg
+    global_power: float = 2.0  # power mean of the per-truth posterior error: 2 = RMS, 1 = mean (median-like)
+    censor: bool = False  # posterior error: antennas below the floor (margin_db) carry no signal
+    focus_el_deg: tuple[float, float] | None = None  # truth depression band where targets are (e.g. (20, 70))
+    out_of_focus_weight: float = 1.0  # weight of truths outside focus_el_deg (1 = uniform over the hemisphere)
 
 
 @dataclass
@@ -207,6 +211,16 @@ def body_gain(template: Any, rotation: np.ndarray, model: ModelBeam | None = Non
     return lambda lens, d, u: gfn(d @ rot, u @ rot)
 
 
+def truth_weights(u: np.ndarray, o: Objective) -> np.ndarray:
+    """(M,) normalised weights of truth directions u (M, 3): 1 inside ``o.focus_el_deg`` (depression band where
+    the targets are), ``o.out_of_focus_weight`` outside; uniform without a band."""
+    w = np.ones(len(u))
+    if o.focus_el_deg is not None:
+        el = np.degrees(np.arcsin(np.clip(u[:, 2], -1, 1)))
+        w = np.where((el >= o.focus_el_deg[0]) & (el <= o.focus_el_deg[1]), 1.0, o.out_of_focus_weight)
+    return w / w.sum()
+
+
 def make_loss(problem: Problem):
     """Jittable ``loss(raw, penalty_weight) -> (total, parts dict)``."""
     o, c = problem.objective, problem.constraints
@@ -214,17 +228,24 @@ def make_loss(problem: Problem):
     ua = hemisphere_grid(o.n_truth_amb)
     va = hemisphere_grid(o.n_cand_amb)
     mask = jnp.asarray(far_mask(ua, va, o.exclude_deg))
+    wu = jnp.asarray(truth_weights(np.asarray(u), o))
+    wa = jnp.asarray(truth_weights(ua, o))
     ua, va = jnp.asarray(ua), jnp.asarray(va)
     prior = np.radians(o.prior_deg)
+    censor = o.censor and o.margin_db is not None
 
     def loss(raw, penalty_weight):
         d, lens = decode(raw, c, problem.model)
         gfn = lambda dd, uu: problem.gain(lens, dd, uu)  # noqa: E731
         b = bound_map(gfn, d, u, o.sigma_db, prior, o.margin_db).bound_rad
-        bound_deg = jnp.degrees(aggregate_rad(b, o.power))
-        amb = jnp.mean(ambiguity(gfn, d, ua, va, mask, o.tau)) if o.ambiguity_weight_deg else jnp.zeros(())
-        glob = (jnp.degrees(jnp.sqrt(jnp.mean(posterior_error(gfn, d, ua, va, o.sigma_db) ** 2)))
-                if o.global_weight else jnp.zeros(()))
+        bound_deg = jnp.degrees(jnp.sum(wu * b**o.power) ** (1.0 / o.power))
+        amb = jnp.sum(wa * ambiguity(gfn, d, ua, va, mask, o.tau)) if o.ambiguity_weight_deg else jnp.zeros(())
+        if o.global_weight:
+            heard = heard_weights(gfn, d, ua, o.margin_db) if censor else None
+            pe = posterior_error(gfn, d, ua, va, o.sigma_db, heard)
+            glob = jnp.degrees(jnp.sum(wa * pe**o.global_power) ** (1.0 / o.global_power))
+        else:
+            glob = jnp.zeros(())
         pen = spacing_penalty(d, c.min_spacing_deg)
         total = bound_deg + o.ambiguity_weight_deg * amb + o.global_weight * glob + penalty_weight * pen
         return total, {"bound_deg": bound_deg, "ambiguity": amb, "global_deg": glob, "spacing_penalty": pen}
