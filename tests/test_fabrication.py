@@ -182,18 +182,18 @@ def test_every_shipped_lens_meshes_scaled_down(lens, tmp_path):
 
 
 def test_user_lens_other_radius_cell_floor_band_without_skin(tmp_path):
-    d = small_spec(lens={"radius_m": 0.025, "freq_hz": 2.437e9}, profile={"floor": 1.1, "contrast_scale": 0.9},
+    d = small_spec(lens={"radius_m": 0.022, "freq_hz": 2.437e9}, profile={"floor": 1.1, "contrast_scale": 0.9},
                    fabrication={"cell_m": 0.006, "mixing_rule": "bruggeman"})
     spec = load_lens(write_toml(tmp_path / "user.toml", d))
-    rep = build_lens_mesh(spec, tmp_path / "user.3mf", resolution_mm=0.8, skin_mm=0.0, mount_face_mm=16.0,
+    rep = build_lens_mesh(spec, tmp_path / "user.3mf", resolution_mm=0.9, skin_mm=0.0, mount_face_mm=16.0,
                           picture=False, progress=False)
     assert rep.checks.manifold_status == "NoError" and rep.checks.watertight and rep.checks.winding_consistent
     assert rep.checks.bodies == 1 and rep.checks.cavities == 0 and rep.checks.degenerate_faces == 0
-    lattice = [s for s in rep.shells if s.r_inner_mm >= 6.0 and s.r_outer_mm <= 20.0]  # below the face
+    lattice = [s for s in rep.shells if s.r_inner_mm >= 6.0 and s.r_outer_mm <= 17.0]  # below the face
     assert all(abs(s.error) < 0.02 for s in lattice)
     tm = load_mesh(tmp_path / "user.3mf")
     assert tm.bounds[0][2] == pytest.approx(rep.features["mount_face_z_mm"], abs=1e-3)  # flat top at the face
-    assert tm.bounds[1][2] == pytest.approx(25.0, abs=0.05)
+    assert tm.bounds[1][2] == pytest.approx(22.0, abs=0.05)
 
 
 # --- bad input ---------------------------------------------------------------------------------------------

@@ -7,6 +7,12 @@ dropped at each antenna's integer (az, el + 90) cell of a sparse 360 x 360 map; 
 irfft2(|F(B)|^2 F(R)) (their two FFT passes equal the map convolved with the template's
 autocorrelation); elevations 0..90 only; argmax; integer degrees out. Plus their real-time five-sample
 smoothing (:func:`smooth_sequence`). Plain NumPy on purpose: it is the reference we benchmark against.
+
+Checked against their flight logs (the ``azimuth``/``elevation`` columns of the shared subset): the
+2024-08-29 and 2024-09-03 collections log the per-packet estimate of the logged rssi_1..10 (no smoothing;
+2024-09-03: 97 % exact), the 2024-09-16 and 2025-07-09 collections the estimate of the five-sample smoothed
+values (95 % exact, 100 % within 2 deg, where the previous five packets are all in the log):
+:func:`online_smoothing` says which.
 """
 
 from __future__ import annotations
@@ -118,3 +124,23 @@ def smooth_sequence(rss_dbm: np.ndarray, window: int = 5) -> np.ndarray:
         cnt = nz.sum(axis=0)
         out[t] = np.where(cnt > 0, (buf * nz).sum(axis=0) / np.maximum(cnt, 1), 0.0)
     return np.where(out > 0, out + NOISE_DBM, NOISE_DBM)
+
+
+SMOOTHING_FROM = "20240916"  # first collection date whose logged estimate is the smoothed one
+
+
+def online_smoothing(collection_id: str) -> bool:
+    """Whether their flight code smoothed (:func:`smooth_sequence`) before the estimate it logged for this
+    collection: False up to 2024-09-03 (per-packet), True from 2024-09-16 (date = the id's 8-digit stamp)."""
+    import re
+
+    m = re.search(r"(20\d{6})_\d{6}", collection_id)
+    return bool(m) and m.group(1) >= SMOOTHING_FROM
+
+
+def full_history(block_index: np.ndarray, window: int = 5) -> np.ndarray:
+    """(T,) packet indices of a run of consecutive log rows -> (T,) bool: the previous ``window`` packets
+    (index - 1 .. index - window) are all rows of the run, so :func:`smooth_sequence` sees their history."""
+    b = np.asarray(block_index, int)
+    have = set(b.tolist())
+    return np.array([all((v - k) in have for k in range(1, window + 1)) for v in b.tolist()], bool)

@@ -36,7 +36,8 @@ KZ = 4096  # z = cos(theta) samples of the fast axisymmetric lookup (max |error|
 class GridTable(NamedTuple):
     """Everything the search needs, as a pytree (pass it to jitted functions, no recompile per table).
 
-    dirs: (G, 3) candidate directions, body frame, z >= 0; gains: (G, N) s_i(u_g) dB; gains_sq: gains^2;
+    dirs: (G, 3) candidate directions, body frame, z >= 0; gains: (G, N) s_i(u_g) dB; gains_sq: gains^2; gains_t: (N, 2G) [gains^T, gains_sq^T], the batched grid stage's
+    one matmul operand;
     frames: (N, 3, 3) antenna frames (rows e1, e2, d) rotated into the body frame; tpl: the lookup;
     spacing_rad: () mean grid spacing (the first refinement step is half of it);
     zgain: (KZ + 4,) an axisymmetric template resampled uniformly in z = cos(theta) (B is a smooth
@@ -47,6 +48,7 @@ class GridTable(NamedTuple):
     dirs: jax.Array
     gains: jax.Array
     gains_sq: jax.Array
+    gains_t: jax.Array
     frames: jax.Array
     tpl: TemplateArrays
     spacing_rad: jax.Array
@@ -85,7 +87,8 @@ def build_table(tpl: TemplateArrays, look_dirs: np.ndarray, grid_dirs: np.ndarra
         zg = np.concatenate([[2 * v[0] - v[1]], v, [2 * v[-1] - v[-2], 3 * v[-1] - 2 * v[-2]]])
     else:
         zg = np.zeros(())
-    return GridTable(dirs, gains, gains * gains, fr, tpl, jnp.asarray(np.radians(spacing_deg), dtype),
+    gains_t = jnp.concatenate([gains.T, (gains * gains).T], axis=1)
+    return GridTable(dirs, gains, gains * gains, gains_t, fr, tpl, jnp.asarray(np.radians(spacing_deg), dtype),
                      jnp.asarray(zg, dtype), jnp.asarray(2.0 / KZ, dtype))
 
 
@@ -128,6 +131,17 @@ def correlation_score(gains: jax.Array, y: jax.Array, mask: jax.Array, gains_sq:
     return num * jax.lax.rsqrt(jnp.maximum(var, 1e-6))
 
 
+def _correlation_few(gains: jax.Array, y: jax.Array, mask: jax.Array) -> jax.Array:
+    """:func:`correlation_score` for a few candidate rows (K, N), as elementwise sums: vmapped over a batch,
+    XLA's CPU batched small matmuls are far slower than these fused reductions."""
+    yn, m, n = _centered(y, mask)
+    num = jnp.sum(gains * yn, axis=-1)
+    gm = gains * m
+    s1 = jnp.sum(gm, axis=-1)
+    var = jnp.sum(gm * gains, axis=-1) - s1 * s1 / jnp.maximum(n, 1.0)
+    return num * jax.lax.rsqrt(jnp.maximum(var, 1e-6))
+
+
 def _patch(u0: jax.Array, step: jax.Array, half: int = 1) -> jax.Array:
     """(2 half + 1)^2 directions on a tangent-plane square around u0, spacing ``step`` rad; z clipped >= 0."""
     ref = jnp.where(jnp.abs(u0[2]) > 0.9, jnp.array([1.0, 0.0, 0.0], u0.dtype), jnp.array([0.0, 0.0, 1.0], u0.dtype))
@@ -163,9 +177,9 @@ def _quadratic_peak(u0, cand, sc, step, peak):
     uq = u0 + jnp.tan(step * da) * ta + jnp.tan(step * db) * tb
     uq = uq.at[2].set(jnp.maximum(uq[2], 0.0))
     uq = uq / jnp.linalg.norm(uq)
-    k = jnp.argmax(sc)
-    best_u = jnp.where(sc[k] > peak, cand[k], u0)
-    best = jnp.maximum(sc[k], peak)
+    k, top = first_argmax(sc)
+    best_u = jnp.where(top > peak, cand[k], u0)
+    best = jnp.maximum(top, peak)
     use_q = ok & (pred >= best)
     return jnp.where(use_q, uq, best_u), jnp.where(use_q, pred, best)
 
@@ -183,19 +197,46 @@ def power_centroid(table: GridTable, y: jax.Array, mask: jax.Array) -> jax.Array
     return uf / jnp.maximum(jnp.linalg.norm(uf), 1e-9)
 
 
+def first_argmax(s: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(..., G) -> (index int32 (...), max (...)): the first index of the maximum, as jnp.argmax, but as two
+    plain reductions (max, then min over an iota); XLA's CPU argmax (a variadic reduce) is ~4x slower."""
+    mx = jnp.max(s, axis=-1, keepdims=True)
+    g = s.shape[-1]
+    idx = jnp.min(jnp.where(s >= mx, jnp.arange(g, dtype=jnp.int32), g), axis=-1)
+    return jnp.minimum(idx, g - 1), mx[..., 0]
+
+
+def _correlation_rows(table: GridTable, y: jax.Array, mask: jax.Array) -> jax.Array:
+    """:func:`correlation_score` for a block of snapshots y, mask (C, N) against the grid -> (C, G): the
+    numerator and the masked sums come out of one (2C, N) x (N, 2G) matmul ([yn; m] against [S^T, S2^T])."""
+    m = mask.astype(y.dtype)
+    n = jnp.sum(m, axis=-1, keepdims=True)
+    y0 = jnp.where(mask, y, 0.0)
+    yc = m * (y0 - jnp.sum(y0, axis=-1, keepdims=True) / jnp.maximum(n, 1.0))
+    yn = yc / jnp.maximum(jnp.linalg.norm(yc, axis=-1, keepdims=True), 1e-6)
+    c, g = y.shape[0], table.dirs.shape[0]
+    p = jnp.concatenate([yn, m]) @ table.gains_t  # (2C, 2G)
+    num, s1, s2 = p[:c, :g], p[c:, :g], p[c:, g:]
+    return num * jax.lax.rsqrt(jnp.maximum(s2 - s1 * s1 / jnp.maximum(n, 1.0), 1e-6))
+
+
 def _grid_stage(table: GridTable, y: jax.Array, mask: jax.Array, score: Score, lobe_deg: float,
                 cone_deg: float | None = None):
-    """Grid argmax for one snapshot: (u (3,), peak, second-lobe score). cone_deg: search only within that
-    angle of the power centroid of the valid antennas (None: the whole hemisphere)."""
-    grid_score = (correlation_score(table.gains, y, mask, table.gains_sq) if _is_correlation(score)
-                  else score(table.gains, y, mask))
+    """Grid argmax for a block of snapshots y, mask (C, N): (u (C, 3), peak (C,), second-lobe score (C,)).
+    cone_deg: search only within that angle of the power centroid of the valid antennas (None: the whole
+    hemisphere)."""
+    if _is_correlation(score):
+        grid_score = _correlation_rows(table, y, mask)
+    else:
+        grid_score = jax.vmap(lambda a, m: score(table.gains, a, m))(y, mask)
     if cone_deg is not None:
-        inside = table.dirs @ power_centroid(table, y, mask) >= np.cos(np.radians(cone_deg))
+        cen = jax.vmap(lambda a, m: power_centroid(table, a, m))(y, mask)
+        inside = cen @ table.dirs.T >= np.cos(np.radians(cone_deg))
         grid_score = jnp.where(inside, grid_score, -jnp.inf)
-    g = jnp.argmax(grid_score)
+    g, peak = first_argmax(grid_score)
     u = table.dirs[g]
-    far = table.dirs @ u < np.cos(np.radians(lobe_deg))
-    return u, grid_score[g], jnp.max(jnp.where(far, grid_score, -jnp.inf))
+    far = u @ table.dirs.T < np.cos(np.radians(lobe_deg))
+    return u, peak, jnp.max(jnp.where(far, grid_score, -jnp.inf), axis=-1)
 
 
 def _refine_stage(table: GridTable, y: jax.Array, mask: jax.Array, u: jax.Array, peak: jax.Array, second,
@@ -204,13 +245,13 @@ def _refine_stage(table: GridTable, y: jax.Array, mask: jax.Array, u: jax.Array,
     step = table.spacing_rad * 0.5
     for level in range(levels):
         cand = _patch(u, step, 1)
-        sc = score(table_gains(table, cand), y, mask)
+        sc = (_correlation_few if _is_correlation(score) else score)(table_gains(table, cand), y, mask)
         if level == levels - 1:  # last level: jump to the peak of the quadratic through the 3 x 3 scores
             u, peak = _quadratic_peak(u, cand, sc, step, peak)
         else:
-            k = jnp.argmax(sc)
-            u = jnp.where(sc[k] > peak, cand[k], u)
-            peak = jnp.maximum(sc[k], peak)
+            k, best = first_argmax(sc)
+            u = jnp.where(best > peak, cand[k], u)
+            peak = jnp.maximum(best, peak)
         step = step * 0.5
     n = jnp.sum(mask)
     # fewer than 3 antennas: the correlation is undefined/degenerate; fall back to the power-weighted
@@ -226,8 +267,8 @@ def _refine_stage(table: GridTable, y: jax.Array, mask: jax.Array, u: jax.Array,
 
 def _single_core(table, y, mask, score, levels, lobe_deg, cone_deg=None):
     y = y.astype(table.gains.dtype)
-    u, peak, second = _grid_stage(table, y, mask, score, lobe_deg, cone_deg)
-    return _refine_stage(table, y, mask, u, peak, second, score, levels)
+    u, peak, second = _grid_stage(table, y[None], mask[None], score, lobe_deg, cone_deg)
+    return _refine_stage(table, y, mask, u[0], peak[0], second[0], score, levels)
 
 
 _single = jax.jit(_single_core, static_argnames=("score", "levels", "lobe_deg", "cone_deg"))
@@ -245,7 +286,7 @@ def _batch_core(table, y, mask, score, levels, lobe_deg, cone_deg=None):
     mp = jnp.concatenate([mask, jnp.zeros((pad, n), mask.dtype)]).reshape(-1, c, n)
     def block(am):
         a, m = am
-        u, peak, second = jax.vmap(lambda a1, m1: _grid_stage(table, a1, m1, score, lobe_deg, cone_deg))(a, m)
+        u, peak, second = _grid_stage(table, a, m, score, lobe_deg, cone_deg)
         return jax.vmap(lambda *x: _refine_stage(table, *x, score, levels))(a, m, u, peak, second)
 
     out = jax.lax.map(block, (yp, mp))

@@ -12,6 +12,7 @@ from __future__ import annotations
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
@@ -25,6 +26,24 @@ from wi2sar.frames import azel_from_dir, bearing_from_world_dir, rotation_from_q
 
 MODES = ("single", "fused", "authors", "correlation")
 DEFAULT_PARAMS = fusion.FusionParams()
+
+
+class SingleParams(NamedTuple):
+    """Single-packet estimator: posterior mean of ``temper`` x (log-likelihood + elevation prior + look prior).
+
+    The look prior is a von Mises-Fisher term ``kappa`` (u . m) around the power-weighted look direction m of the
+    observed antennas (weights exp((r_i - max r) / spread_db)); it replaces a hard cone around the strongest
+    antenna. ``posterior``: "mean" (tempered posterior mean) or "map". Defaults: chosen by
+    ``design/replay_study.py`` on training collections (fold 1 picks temper 0.3, spread 1 dB, kappa 15; fold 0
+    temper 0.5, kappa 30, with 0.3 / 30 third)."""
+
+    temper: float = 0.3
+    spread_db: float = 1.0
+    kappa: float = 15.0
+    posterior: str = "mean"
+
+
+DEFAULT_SINGLE = SingleParams()
 
 
 @dataclass(frozen=True)
@@ -78,21 +97,63 @@ def _prior(model: NoiseModel, el_deg) -> np.ndarray:
     return np.asarray(likelihood.log_prior_el(jnp.asarray(el_deg), model.prior_bins_deg, model.prior_logp))
 
 
-def estimate_single(log: FlightLog, model: NoiseModel, rows: np.ndarray, n_grid: int = 3000) -> np.ndarray:
-    """(len(rows), 3) NED MAP direction of each packet alone (likelihood + elevation prior)."""
+def power_look_dirs(log: FlightLog, rows: np.ndarray, spread_db: float) -> np.ndarray:
+    """(len(rows), 3) NED power-weighted look direction of each packet's observed (uncensored) antennas.
+
+    Weights exp((r_i - max r) / spread_db) on the layout's look directions, normalized, rotated to the world with
+    the logged quaternion; NaN where a packet has no observed antenna."""
+    look = np.stack([lay.look_dirs() for lay in log.layouts])[log.layout_id[rows]]  # (R, N, 3)
+    ok = np.isfinite(log.rss_dbm[rows]) & ~log.censored[rows]
+    r = np.where(ok, log.rss_dbm[rows], -np.inf)
+    mx = np.max(r, axis=1, keepdims=True)
+    w = np.where(ok, np.exp((r - np.where(np.isfinite(mx), mx, 0.0)) / spread_db), 0.0)
+    m = np.einsum("rn,rni->ri", w, look)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        m = m / np.linalg.norm(m, axis=1, keepdims=True)
+    return np.einsum("rij,rj->ri", rotation_from_quaternion(log.quat[rows]), m)
+
+
+def look_loglik(log: FlightLog, rows: np.ndarray, dirs: np.ndarray, spread_db: float, kappa: float) -> np.ndarray:
+    """(len(rows), K) vMF log prior kappa (m . u) around each packet's power-weighted look direction (0 if none)."""
+    if kappa == 0.0:
+        return np.zeros((len(rows), dirs.shape[0]))
+    return kappa * np.nan_to_num(power_look_dirs(log, rows, spread_db) @ np.asarray(dirs).T)
+
+
+def single_scores(log: FlightLog, model: NoiseModel, rows: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+    """(len(rows), K) log-likelihood + elevation prior of each packet alone over NED dirs (K, 3)."""
+    return world_logliks(log, model, dirs, rows) + _prior(model, np.degrees(np.arcsin(dirs[:, 2])))
+
+
+def pick_single(scores: np.ndarray, log: FlightLog, rows: np.ndarray, dirs: np.ndarray,
+                params: SingleParams = DEFAULT_SINGLE) -> np.ndarray:
+    """(len(rows), 3) NED single-packet estimate from ``single_scores`` and the look prior of ``params``."""
+    s = scores + look_loglik(log, rows, dirs, params.spread_db, params.kappa)
+    if params.posterior == "map":
+        return dirs[np.argmax(s, axis=1)]
+    return np.asarray(likelihood.mean_direction(jnp.asarray(params.temper * s), jnp.asarray(dirs)))
+
+
+def estimate_single(log: FlightLog, model: NoiseModel, rows: np.ndarray, n_grid: int = 3000,
+                    params: SingleParams = DEFAULT_SINGLE) -> np.ndarray:
+    """(len(rows), 3) NED direction of each packet alone: tempered posterior mean (or MAP) of likelihood +
+    elevation prior + look prior (:class:`SingleParams`)."""
     dirs = likelihood.fibonacci_hemisphere(n_grid, -10.0)
-    ll = world_logliks(log, model, dirs, rows) + _prior(model, np.degrees(np.arcsin(dirs[:, 2])))
-    return dirs[np.argmax(ll, axis=1)]
+    return pick_single(single_scores(log, model, rows, dirs), log, rows, dirs, params)
 
 
 def estimate_fused(log: FlightLog, model: NoiseModel, rows: np.ndarray, params: fusion.FusionParams = DEFAULT_PARAMS,
-                   n_grid: int = 1000, extra: tuple | None = None) -> np.ndarray:
+                   n_grid: int = 1000, extra: tuple | None = None,
+                   look: SingleParams | None = DEFAULT_SINGLE) -> np.ndarray:
     """(len(rows), 3) NED posterior-mean direction of the causal filter, per (collection, target) track.
 
     extra: optional (dirs (len(rows), 3) NED, kappa) per-packet point estimates of another estimator, each added
-    as a von Mises-Fisher log-likelihood kappa * (v . u) (hybrid fusion)."""
+    as a von Mises-Fisher log-likelihood kappa * (v . u) (hybrid fusion). look: each packet's look prior
+    (:class:`SingleParams` spread_db, kappa; None = none) is added to its likelihood."""
     grid = fusion.make_grid(n_grid)
     ll = world_logliks(log, model, np.asarray(grid.dirs), rows)
+    if look is not None:
+        ll = ll + look_loglik(log, rows, np.asarray(grid.dirs), look.spread_db, look.kappa)
     if extra is not None:
         v, kappa = extra
         ll = ll + kappa * np.nan_to_num(np.asarray(v) @ np.asarray(grid.dirs).T)

@@ -216,11 +216,14 @@ def build_lens_mesh(spec: LensSpec, out_path: str | Path, options: BuildOptions 
     timings["mesh_and_booleans"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    v2, f2, collapsed = export.collapse_short_edges(v, f, 1e-3)
-    if collapsed and export.is_closed_oriented(f2, len(v2)):
-        v, f = v2, f2
-    else:  # nothing to collapse, or a collapse that would break the surface: keep the faces as they were
-        collapsed = 0
+    collapsed = 0
+    for eps_mm in (1e-3, 1e-4, 2e-5):  # the largest collapse that keeps every edge two-sided
+        v2, f2, n = export.collapse_short_edges(v, f, eps_mm)
+        if n == 0:
+            break
+        if export.is_closed_oriented(f2, len(v2)):
+            v, f, collapsed = v2, f2, n
+            break
     del v2, f2
     triangles, volume_mm3 = len(f), export.signed_volume(v, f)  # the closed 2-manifold check: after reload
     timings["clean_and_check"] = time.perf_counter() - t0

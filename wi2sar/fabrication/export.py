@@ -65,7 +65,7 @@ def write_3mf(path: str | Path, v: np.ndarray, f: np.ndarray, name: str = "lens"
         z.writestr("_rels/.rels", _RELS)
         with z.open("3D/3dmodel.model", "w", force_zip64=True) as fh:
             fh.write(head.encode())
-            for b in _rows('<vertex x="%.4f" y="%.4f" z="%.4f"/>\n', np.asarray(v, dtype=np.float64)):
+            for b in _rows('<vertex x="%.5f" y="%.5f" z="%.5f"/>\n', np.asarray(v, dtype=np.float64)):
                 fh.write(b)
             fh.write(b"</vertices><triangles>\n")
             for b in _rows('<triangle v1="%d" v2="%d" v3="%d"/>\n', np.asarray(f, dtype=np.int64)):
