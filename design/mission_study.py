@@ -54,7 +54,13 @@ def cmd_fidelity(args) -> None:
 
     real = json.loads(subprocess.run([sys.executable, "-m", "wi2sar", "replay", str(FLIGHT), "--mode", "correlation",
                                       "--json"], capture_output=True, text=True, check=True).stdout)
-    tpl = chamber_template()
+    measured = ROOT / "templates" / "wifi-5g-15cm-measured.npz"  # what `wi2sar replay` uses when it exists
+    if measured.is_file():
+        from wi2sar.template.format import load_template
+
+        tpl = load_template(measured)
+    else:
+        tpl = chamber_template()
     sims = [simulated_pr(FLIGHT, tpl, seed=s) for s in range(args.seeds)]
     import numpy as np
 

@@ -3,8 +3,9 @@
     python design/replay_study.py [--flight CSV] [--out DIR]
 
 For each fold j the noise model (gain profile, per-antenna noise, elevation prior) is fitted on the other fold's
-collections, the fusion parameters (beta, max_gap_s) are chosen on those training collections only (in-sample
-replay with that model), and the fold's rows are then estimated. Modes: authors (per packet, no smoothing),
+collections, the single-packet parameters (temper, look-prior spread and kappa) and the fusion parameters (beta,
+look kappa, turn-rate noise) are chosen on those training collections only (in-sample replay with that model),
+and the fold's rows are then estimated. Modes: authors (per packet, no smoothing),
 single (likelihood), correlation (template correlation, estimator engineer), fused (likelihood filter), fused +
 authors (hybrid). Writes study.json, study.md and the report plots into DIR.
 """
@@ -24,7 +25,9 @@ import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 FLIGHT = ROOT.parent / "shared/data/wi2sar-ae/data/fig11_direction_finding/fig11_dev_subset.csv"
-CANDIDATES = {"beta": (0.5, 1.0), "max_gap_s": (5.0, 15.0, 60.0)}
+CANDIDATES = {"beta": (0.3, 0.5, 1.0), "look_kappa": (0.0, 5.0, 15.0), "q_rad2_s": (0.002, 0.01)}
+SINGLE_CANDIDATES = {"temper": (0.2, 0.3, 0.5, 1.0), "spread_db": (1.0, 2.0, 4.0),
+                     "kappa": (5.0, 10.0, 15.0, 20.0, 30.0)}
 NOTES_AUTHORS_PER_PACKET = {"median_pr": 0.927, "p80_error_deg": 70.0, "ambiguous_fraction": 0.106}
 
 
@@ -74,25 +77,42 @@ def main(argv=None) -> int:
         train, test = fold != j, fold == j
         model = fit_noise(log, train)
         rows_test, rows_train = np.where(test)[0], np.where(train)[0]
-        prs["single"][rows_test] = world_pr(rp.estimate_single(log, model, rows_test), rows_test)
+        # single: likelihood scores once for all rows with this fold's model; SingleParams picked on train rows
+        dirs = rp.likelihood.fibonacci_hemisphere(3000, -10.0)
+        sc = rp.single_scores(log, model, np.arange(log.rows), dirs)
+        ev_train = np.where(train & ev)[0]
+        results = []
+        for t, sp, k in itertools.product(*SINGLE_CANDIDATES.values()):
+            sp_ = rp.SingleParams(t, sp, k)
+            p = world_pr(rp.pick_single(sc[ev_train], log, ev_train, dirs, sp_), ev_train)
+            results.append((_score(metrics.summary(p)), sp_))
+        single_params = min(results, key=lambda x: x[0])[1]
+        print(f"fold {j} single: {single_params}", file=sys.stderr)
+        prs["single"][rows_test] = world_pr(rp.pick_single(sc[rows_test], log, rows_test, dirs, single_params),
+                                            rows_test)
+        for name, sp_ in (("single (defaults)", rp.DEFAULT_SINGLE), ("single map, no look prior",
+                                                                    rp.SingleParams(1.0, 1.0, 0.0, "map"))):
+            prs.setdefault(name, np.full(log.rows, np.nan))[rows_test] = world_pr(
+                rp.pick_single(sc[rows_test], log, rows_test, dirs, sp_), rows_test)
         kappa = rp.fit_kappa(prs["authors"][train & ev])
-        best = {}
+        results = []
+        ll_train = rp.world_logliks(log, model, np.asarray(fusion.make_grid(1000).dirs), rows_train)
+        for beta, look, q in itertools.product(*CANDIDATES.values()):
+            params = fusion.FusionParams(beta=beta, look_kappa=look, q_rad2_s=q)
+            p = world_pr(rp.estimate_fused(log, model, rows_train, params, ll=ll_train), rows_train)
+            results.append((_score(metrics.summary(p[ev[rows_train]])), beta, look, q))
+            print(f"fold {j} beta {beta} look {look} q {q}: train score {results[-1][0]:.2f}", file=sys.stderr)
+        _, beta, look, q = min(results)
+        best = {False: fusion.FusionParams(beta=beta, look_kappa=look, q_rad2_s=q)}
+        best[True] = best[False]  # hybrid: the same filter, plus the authors' per-packet estimates
+        ll_test = rp.world_logliks(log, model, np.asarray(fusion.make_grid(1000).dirs), rows_test)
         for hybrid in (False, True):
-            results = []
-            for beta, gap in itertools.product(CANDIDATES["beta"], CANDIDATES["max_gap_s"]):
-                params = fusion.FusionParams(beta=beta, max_gap_s=gap)
-                extra = (a_dirs[rows_train], kappa) if hybrid else None
-                p = world_pr(rp.estimate_fused(log, model, rows_train, params, extra=extra), rows_train)
-                results.append((_score(metrics.summary(p[ev[rows_train]])), beta, gap))
-                print(f"fold {j} hybrid {hybrid} beta {beta} gap {gap}: train score {results[-1][0]:.2f}",
-                      file=sys.stderr)
-            _, beta, gap = min(results)
-            best[hybrid] = fusion.FusionParams(beta=beta, max_gap_s=gap)
             extra = (a_dirs[rows_test], kappa) if hybrid else None
             key = "fused+authors" if hybrid else "fused"
-            prs[key][rows_test] = world_pr(rp.estimate_fused(log, model, rows_test, best[hybrid], extra=extra),
-                                           rows_test)
+            prs[key][rows_test] = world_pr(rp.estimate_fused(log, model, rows_test, best[hybrid], extra=extra,
+                                                             ll=ll_test), rows_test)
         chosen[f"fold{j}"] = {"test_collections": sorted(set(log.collection_id[test].tolist())),
+                              "single": single_params._asdict(),
                               "kappa_authors": kappa,
                               "fused": best[False]._asdict(), "fused+authors": best[True]._asdict(),
                               "noise": {"sigma_db": model.sigma_db, "profiles": {k: np.round(p.gain_db, 2).tolist()

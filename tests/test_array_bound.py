@@ -108,3 +108,20 @@ def test_posterior_error_limits():
     np.testing.assert_allclose(float(posterior_error(gain, look, nadir, v, 1e6)[0]), 1.0, rtol=2e-3)
     # sharp posterior (sigma -> 0) at a truth on the grid: zero
     assert float(posterior_error(gain, look, v[:5], v, 1e-3).max()) < 1e-6
+
+
+def test_censored_posterior_error_drops_unheard_antennas():
+    # heard weights 1/0: the censored posterior equals the one of the array without the unheard antennas
+    from wi2sar.array.ambiguity import posterior_error
+
+    gain = gaussian_gain_fn(60.0)
+    look = jnp.concatenate([ring(6, 60.0), jnp.array([[0.0, 0.0, 1.0]])])
+    u = jnp.asarray(hemisphere_grid(20))
+    v = jnp.asarray(hemisphere_grid(300))
+    ones = jnp.ones((20, 7))
+    np.testing.assert_allclose(posterior_error(gain, look, u, v, 2.0, ones), posterior_error(gain, look, u, v, 2.0),
+                               rtol=1e-10)
+    keep = np.array([True, False, True, True, False, True, True])
+    heard = jnp.broadcast_to(jnp.asarray(keep, float), (20, 7))
+    np.testing.assert_allclose(posterior_error(gain, look, u, v, 2.0, heard),
+                               posterior_error(gain, look[keep], u, v, 2.0), rtol=1e-9)

@@ -19,6 +19,7 @@ from wi2sar.array.optimize import (
     optimize_layout,
 )
 from wi2sar.errors import UserError
+from wi2sar.frames import dir_from_azel
 from wi2sar.spec import load_lens
 
 SMALL = Objective(n_dirs=120, n_truth_amb=40, n_cand_amb=120)
@@ -117,3 +118,40 @@ def test_joint_optimisation_through_the_optics_model(spec):
                                   progress=False)
     assert rep["loss_last"] < rep["loss_first"]
     assert set(rep["lens_params"]) == {"contrast_scale", "element_exponent"}
+
+
+def test_truth_weights_focus_band():
+    from wi2sar.array.optimize import truth_weights
+
+    u = np.array(dir_from_azel(np.zeros(4), np.radians([5.0, 30.0, 60.0, 85.0])))
+    np.testing.assert_allclose(truth_weights(u, Objective()), 0.25)
+    w = truth_weights(u, Objective(focus_el_deg=(20.0, 70.0), out_of_focus_weight=0.5))
+    np.testing.assert_allclose(w, np.array([0.5, 1.0, 1.0, 0.5]) / 3.0)
+
+
+def test_median_objective_variant_lowers_its_loss(spec):
+    obj = Objective(n_dirs=120, n_truth_amb=40, n_cand_amb=120, sigma_db=4.0, margin_db=25.0, global_weight=5.0,
+                    global_power=1.0, censor=True, focus_el_deg=(20.0, 70.0), out_of_focus_weight=0.5)
+    layout, rep = optimize_layout(spec, gaussian_gain_fn(60.0), 6, steps=40, objective=obj, progress=False)
+    assert rep["loss_last"] < rep["loss_first"]
+    assert rep["after"]["constraints"]["ok"]
+
+
+def test_model_table_lookup_matches_direct_gain(spec):
+    # the loss evaluates a model pattern once per step (lens_gain); it must equal the per-call gain
+    import jax.numpy as jnp
+
+    from wi2sar.array.beam import ModelBeam, gaussian_db
+    from wi2sar.array.bound import hemisphere_grid
+    from wi2sar.array.optimize import lens_gain, problem_for
+
+    def pattern(p, theta):
+        return gaussian_db(theta, jnp.radians(p["hpbw_deg"]), -30.0)
+
+    model = ModelBeam(pattern, {"hpbw_deg": 40.0}, {"hpbw_deg": (15.0, 120.0)})
+    problem = problem_for(spec, None, model=model)
+    d, u = jnp.asarray(hemisphere_grid(6)), jnp.asarray(hemisphere_grid(50))
+    lens = {"hpbw_deg": jnp.asarray(40.0)}
+    np.testing.assert_allclose(lens_gain(problem, lens)(d, u), problem.gain(lens, d, u), rtol=1e-12)
+    # and it is the analytic beam up to the 2-deg spline
+    np.testing.assert_allclose(problem.gain(lens, d, u), gaussian_gain_fn(40.0)(d, u), atol=0.05)

@@ -9,8 +9,8 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from wi2sar.mission.guide import GuideParams, GuideState, guide_step, zigzag
 from wi2sar.mission.estimation import WorldEstimate
+from wi2sar.mission.guide import GuideParams, GuideState, guide_step, zigzag
 
 PSK = "test-only-passphrase-77"
 
@@ -30,6 +30,13 @@ name = "trees"
 kind = "forest"
 rect_m = [0.0, 0.0, 60.0, 60.0]
 canopy_height_m = 6.0
+
+[radio]
+# a well-calibrated array in the open: this test checks the pipeline end to end; the calibrated noise of the
+# artifact flights (K 3 dB, 3 dB gain errors) is studied over many seeds in design/mission_study.py
+rician_k_db = 10.0
+foliage_k_db = 10.0
+antenna_gain_error_db = 1.0
 
 [drone]
 layout = "{{layout}}"

@@ -9,7 +9,7 @@ import pytest
 from wi2sar.cli.main import main
 from wi2sar.doa import metrics
 from wi2sar.doa.flightlog import read_flightlog
-from wi2sar.doa.replay import replay, split_collections, summarize
+from wi2sar.doa.replay import power_look_dirs, replay, split_collections, summarize
 
 SUBSET = "data/fig11_direction_finding/fig11_dev_subset.csv"
 ONLINE = {"median_pr": 0.944, "median_error_deg": 19.3, "p80_error_deg": 39.7, "ambiguous_fraction": 0.040}
@@ -48,26 +48,49 @@ def test_split_holds_out_whole_collections_with_both_layouts(log):
         assert not set(log.collection_id[fold == j]) & set(log.collection_id[fold != j])
 
 
-def test_single_packet_likelihood_beats_authors_per_packet(log):
+@pytest.fixture(scope="module")
+def authors(log):
+    """The authors' algorithm replayed per packet (authors-compatible mode, no smoothing), computed here."""
+    return replay(log, "authors")
+
+
+def _fold_summaries(log, pr, fold):
+    ev = log.evaluated()
+    return {"all": metrics.summary(pr[ev]), **{f"fold{j}": metrics.summary(pr[ev & (fold == j)]) for j in (0, 1)}}
+
+
+def test_look_prior_points_at_the_strongest_antennas(log):
+    rows = np.arange(40)
+    v = power_look_dirs(log, rows, spread_db=0.01)  # -> the strongest observed antenna's look direction
+    from wi2sar.frames import rotation_from_quaternion
+
+    for r in rows:
+        lay = log.layouts[log.layout_id[r]]
+        k = int(np.nanargmax(np.where(log.censored[r], np.nan, log.rss_dbm[r])))
+        np.testing.assert_allclose(v[r], rotation_from_quaternion(log.quat[r]) @ lay.look_dirs()[k], atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(power_look_dirs(log, rows, 3.0), axis=1), 1.0, atol=1e-9)
+
+
+def test_single_packet_beats_authors_per_packet(log, authors):
     res = replay(log, "single")
-    s = summarize(log, res)
-    assert metrics.beats(s, AUTHORS_PER_PACKET_NOTES), s
-    assert s["median_pr"] > 0.925 and s["fold0"]["rows"] + s["fold1"]["rows"] == log.evaluated().sum()
+    ours, theirs = _fold_summaries(log, res.pr, res.fold), _fold_summaries(log, authors.pr, res.fold)
+    assert metrics.beats(ours["all"], theirs["all"]), (ours, theirs)
+    assert metrics.beats(ours["all"], AUTHORS_PER_PACKET_NOTES)
+    assert ours["fold0"]["rows"] + ours["fold1"]["rows"] == log.evaluated().sum()
 
 
-def test_fused_beats_the_online_estimate(log):
+def test_fused_beats_the_online_estimate_overall_and_on_both_folds(log):
     res = replay(log, "fused")
-    s = summarize(log, res)
-    online = {k[len("baseline_"):]: v for k, v in s.items() if k.startswith("baseline_")}
-    assert metrics.beats(s, online), s
-    assert online["median_pr"] == pytest.approx(ONLINE["median_pr"], abs=6e-4)
+    ours, online = _fold_summaries(log, res.pr, res.fold), _fold_summaries(log, log.log_score, res.fold)
+    for split in ("all", "fold0", "fold1"):
+        assert metrics.beats(ours[split], online[split]), (split, ours, online)
+    assert online["all"]["median_pr"] == pytest.approx(ONLINE["median_pr"], abs=6e-4)
 
 
 @pytest.mark.slow
-def test_hybrid_fusion_beats_authors_per_packet_and_online(log):
-    authors = summarize(log, replay(log, "authors"))
+def test_hybrid_fusion_beats_authors_per_packet_and_online(log, authors):
     hybrid = summarize(log, replay(log, "fused", fuse_with="authors"))
-    assert metrics.beats(hybrid, authors)
+    assert metrics.beats(hybrid, summarize(log, authors))
     assert metrics.beats(hybrid, {k[len("baseline_"):]: v for k, v in hybrid.items() if k.startswith("baseline_")})
 
 

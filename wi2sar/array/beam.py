@@ -96,21 +96,34 @@ def model_gain_fn(pattern_db: Callable, dtheta_deg: float = 2.0) -> Callable:
     k = int(round(180.0 / dtheta_deg))
     theta = np.linspace(0.0, np.pi, k + 1)
 
-    def gain_fn(params, look_dirs, u):
-        g = pattern_db(params, jnp.asarray(theta, look_dirs.dtype))
+    def table(params, dtype=None):
+        """The pattern as TemplateArrays (evaluate once per step, then look up many times)."""
+        dtype = dtype or jnp.asarray(1.0).dtype
+        g = pattern_db(params, jnp.asarray(theta, dtype))
         padded = jnp.concatenate([g[1:2], g, g[-2:-1], g[-3:-2]])[None, :]  # pole reflections (P = 1)
-        return gains_db(TemplateArrays(padded, jnp.asarray(np.radians(180.0 / k), look_dirs.dtype)), look_dirs, u)
+        return TemplateArrays(padded, jnp.asarray(np.radians(180.0 / k), dtype))
 
+    def gain_fn(params, look_dirs, u):
+        return gains_db(table(params, look_dirs.dtype), look_dirs, u)
+
+    gain_fn.table = table
+    gain_fn.lookup = gains_db
     return gain_fn
 
 
-def optics_model_beam(spec, bounds: dict | None = None) -> ModelBeam:
+# Coarser discretisation of the optics solver for optimisation (80 core shells, 5 x 3 patch samples instead of
+# 240 and 7 x 3): within 0.02 dB of the default config on the 5 GHz lens, ~10x less work per pattern.
+FAST_OPTICS = {"n_core": 80, "n_len": 5}
+
+
+def optics_model_beam(spec, bounds: dict | None = None, fast: bool = True) -> ModelBeam:
     """The optics engineer's differentiable lens+element pattern (:mod:`wi2sar.optics`) as a ModelBeam over
-    ``contrast_scale`` and ``element_exponent`` (defaults from the spec; bounds keep 1 + contrast <= eps_PLA)."""
+    ``contrast_scale`` and ``element_exponent`` (defaults from the spec; bounds keep 1 + contrast <= eps_PLA).
+    fast: use :data:`FAST_OPTICS` (the solver's defaults otherwise)."""
     from wi2sar.optics import default_config, params_from_spec, pattern_db
 
     base = params_from_spec(spec, profile="spec")
-    cfg = default_config(base.radius_m, base.freq_hz, probe="element")
+    cfg = default_config(base.radius_m, base.freq_hz, probe="element", **(FAST_OPTICS if fast else {}))
     eps_max = spec.material.eps_r
     bounds = bounds or {"contrast_scale": (0.3, min(1.9, eps_max - 1.0 - 1e-3)), "element_exponent": (0.0, 6.0)}
     params = {k: float(np.clip(getattr(base, k), *bounds[k])) for k in bounds}

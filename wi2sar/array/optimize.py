@@ -89,6 +89,7 @@ class Problem:
     objective: Objective
     model: ModelBeam | None
     rotation: np.ndarray = field(default_factory=lambda: np.eye(3))  # lens -> body
+    cache: dict = field(default_factory=dict, repr=False, compare=False)  # jitted evaluators, compiled once
 
 
 def element_spacing_deg(radius_m: float, width_m: float, length_m: float, margin_m: float = 0.0) -> float:
@@ -206,7 +207,10 @@ def body_gain(template: Any, rotation: np.ndarray, model: ModelBeam | None = Non
     rot = jnp.asarray(rotation)
     if model is not None:
         g = model_gain_fn(model.pattern_db)
-        return lambda lens, d, u: g(lens, d @ rot, u @ rot)  # row vectors: R^T x = x @ R
+        f = lambda lens, d, u: g(lens, d @ rot, u @ rot)  # noqa: E731  row vectors: R^T x = x @ R
+        f.table = g.table
+        f.lookup = lambda tab, d, u: g.lookup(tab, d @ rot, u @ rot)
+        return f
     gfn: GainFn = template if callable(template) else template_gain_fn(template)
     return lambda lens, d, u: gfn(d @ rot, u @ rot)
 
@@ -219,6 +223,15 @@ def truth_weights(u: np.ndarray, o: Objective) -> np.ndarray:
         el = np.degrees(np.arcsin(np.clip(u[:, 2], -1, 1)))
         w = np.where((el >= o.focus_el_deg[0]) & (el <= o.focus_el_deg[1]), 1.0, o.out_of_focus_weight)
     return w / w.sum()
+
+
+def lens_gain(problem: Problem, lens) -> GainFn:
+    """``(look_dirs, u) -> (..., N)`` at lens params ``lens``; a model pattern is evaluated once here, so
+    that the many gain calls of one loss share it (one optics solve per step, not one per call)."""
+    if lens is not None and hasattr(problem.gain, "table"):
+        tab = problem.gain.table(lens)
+        return lambda dd, uu: problem.gain.lookup(tab, dd, uu)
+    return lambda dd, uu: problem.gain(lens, dd, uu)
 
 
 def make_loss(problem: Problem):
@@ -236,7 +249,7 @@ def make_loss(problem: Problem):
 
     def loss(raw, penalty_weight):
         d, lens = decode(raw, c, problem.model)
-        gfn = lambda dd, uu: problem.gain(lens, dd, uu)  # noqa: E731
+        gfn = lens_gain(problem, lens)
         b = bound_map(gfn, d, u, o.sigma_db, prior, o.margin_db).bound_rad
         bound_deg = jnp.degrees(jnp.sum(wu * b**o.power) ** (1.0 / o.power))
         amb = jnp.sum(wa * ambiguity(gfn, d, ua, va, mask, o.tau)) if o.ambiguity_weight_deg else jnp.zeros(())
@@ -256,16 +269,19 @@ def make_loss(problem: Problem):
 def evaluate(problem: Problem, look_dirs_body, lens=None, n_dirs: int = 900) -> dict:
     """Bound summary (deg), ambiguity (hard max, mean and p90 over truths) and constraint check of a layout."""
     o = problem.objective
-    u, ua, va = hemisphere_grid(n_dirs), hemisphere_grid(300), hemisphere_grid(1500)
-    mask = far_mask(ua, va, o.exclude_deg)
+    core = problem.cache.get(("evaluate", n_dirs))
+    if core is None:  # one compilation per problem and grid size (before/after, several layouts)
+        u, ua, va = hemisphere_grid(n_dirs), hemisphere_grid(300), hemisphere_grid(1500)
+        mask = far_mask(ua, va, o.exclude_deg)
 
-    @jax.jit
-    def core(d, lens):
-        gfn = lambda dd, uu: problem.gain(lens, dd, uu)  # noqa: E731
-        b = bound_map(gfn, d, u, o.sigma_db, np.radians(o.prior_deg), o.margin_db).bound_rad
-        pe = posterior_error(gfn, d, ua, hemisphere_grid(600), o.sigma_db)
-        return b, ambiguity(gfn, d, ua, va, mask), pe
+        @jax.jit
+        def core(d, lens):
+            gfn = lens_gain(problem, lens)
+            b = bound_map(gfn, d, u, o.sigma_db, np.radians(o.prior_deg), o.margin_db).bound_rad
+            pe = posterior_error(gfn, d, ua, hemisphere_grid(600), o.sigma_db)
+            return b, ambiguity(gfn, d, ua, va, mask), pe
 
+        problem.cache[("evaluate", n_dirs)] = core
     b, a, pe = core(jnp.asarray(look_dirs_body), lens)
     a = np.asarray(a)
     return {"bound": summary_deg(b), "objective_bound_deg": float(np.degrees(aggregate_rad(b, o.power))),

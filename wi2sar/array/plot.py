@@ -12,12 +12,13 @@ def _bound_deg(problem, dirs_body, lens, u):
     import jax.numpy as jnp
 
     from wi2sar.array.bound import bound_map
+    from wi2sar.array.optimize import lens_gain
 
     o = problem.objective
 
     @jax.jit
     def core(d, lens):
-        gfn = lambda dd, x: problem.gain(lens, dd, x)  # noqa: E731
+        gfn = lens_gain(problem, lens)
         return bound_map(gfn, d, jnp.asarray(u), o.sigma_db, np.radians(o.prior_deg), o.margin_db).bound_rad
 
     return np.degrees(np.asarray(core(jnp.asarray(dirs_body), lens)))

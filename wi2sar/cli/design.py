@@ -28,6 +28,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("lens", nargs="?", default=str(_default_lens()), help="lens spec (default: the paper's lens)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--chamber", help="chamber sweep sheet.tsv to fit the model to (optional, slower)")
+    p.add_argument("--antennas", type=int, default=10,
+                   help="antennas in the co-optimized layout (2 per NIC; default 10; 0: skip the layout step)")
+    p.add_argument("--layout-steps", type=int, default=300, help="optimizer steps for the layout (default 300)")
+    p.add_argument("--mesh-resolution-mm", type=float, default=None,
+                   help="grid step of the printable mesh (default: the fabrication default, 1 mm for 1 cm cells; "
+                        "0: skip the mesh step)")
     p.add_argument("--json", action="store_true", help="print report.json on stdout")
     p.set_defaults(func=_run)
 
@@ -105,6 +111,8 @@ def step_report(ctx: dict) -> dict:
         "point_probe": {prof: {k: round(v[k], 3) for k in ("focal_gain_db", "hpbw_e_deg", "hpbw_h_deg")}
                         for prof, v in ctx["pattern_point"].items()},
         "fit": ctx["fit"],
+        "layout": ctx.get("layout"),
+        "mesh": ctx.get("mesh"),
         "files": {k: Path(v).name for k, v in ctx["files"].items()},
         "steps_s": ctx["timings"],
     }
@@ -133,20 +141,95 @@ def step_report(ctx: dict) -> dict:
     else:
         lines.append("No chamber sweep for this lens (pass --chamber SHEET.tsv to fit one).")
     lines += ["", f"Template: `{report['files']['template']}` (wi2sar-template/1)."]
+    lay = ctx.get("layout")
+    if lay:
+        lines += ["", "## Antenna layout (co-optimized on the model template)", "",
+                  f"{lay['n_antennas']} antennas, started from {lay['start']}: RMS-bound median "
+                  f"{lay['bound_median_deg'][0]:.2f} -> **{lay['bound_median_deg'][1]:.2f} deg**, p90 "
+                  f"{lay['bound_p90_deg'][0]:.2f} -> {lay['bound_p90_deg'][1]:.2f} deg, mean ambiguity "
+                  f"{lay['ambiguity_mean'][0]:.3f} -> {lay['ambiguity_mean'][1]:.3f}; constraints ok: "
+                  f"{lay['constraints_ok']}. File: `layout.json`.", "", "![layout](layout.png)"]
+    m = ctx.get("mesh")
+    if m:
+        lines += ["", "## Printable mesh", "",
+                  f"`lens.3mf`: {m['triangles']:,} triangles, {m['volume_cm3']:.1f} cm^3, {m['mass_g']:.0f} g PLA, "
+                  f"thinnest wall {m['min_wall_mm']:.2f} mm"
+                  + (f", worst 5 mm shell off target by {m['max_shell_error']:.4f}" if m["max_shell_error"] else "")
+                  + "; pockets at the layout's antennas. Print report: `lens.3mf.report.md`.", "",
+                  "![cut-away](lens.3mf.cutaway.png)"]
     (ctx["out"] / "report.md").write_text("\n".join(lines) + "\n")
     ctx["files"]["report"] = str(ctx["out"] / "report.md")
     ctx["report"] = report
     return ctx
 
 
-# the lead appends ("mesh", step_mesh), ("layout", step_layout) here
+def step_layout(ctx: dict) -> dict:
+    """Co-optimize an antenna layout on the bundle's model template, starting from the spec's layout."""
+    if ctx["layout_antennas"] <= 0:
+        ctx["layout"] = None
+        return ctx
+    import numpy as np
+
+    from wi2sar.array.layout import load_layout
+    from wi2sar.array.optimize import constraints_for, layout_dirs_body, optimize_layout, problem_for
+    from wi2sar.array.plot import plot_layouts
+    from wi2sar.template.format import load_template
+
+    spec, n = ctx["spec"], ctx["layout_antennas"]
+    template = load_template(ctx["files"]["template"])
+    lp = spec.layout_path()
+    init = load_layout(lp) if lp is not None else None
+    init = init if init is not None and init.n == n else None
+    layout, rep = optimize_layout(spec, template, n, steps=ctx["layout_steps"], init=init,
+                                  name=f"{spec.name}-opt{n}", progress=True)
+    path = ctx["out"] / "layout.json"
+    layout.save(path)
+    ctx["files"]["layout"] = str(path)
+    cons = constraints_for(spec)
+    problem = problem_for(spec, template, cons, None, None)
+    panels = {f"start: {init.name}": np.asarray(layout_dirs_body(init, spec))} if init is not None else {}
+    panels["optimized"] = np.asarray(layout_dirs_body(layout, spec))
+    ctx["files"]["layout_plot"] = str(plot_layouts(ctx["out"] / "layout.png", problem, panels))
+    rep.pop("history", None)
+    ctx["layout"] = {"n_antennas": n, "start": init.name if init is not None else "lattice",
+                     "bound_median_deg": [rep["before"]["bound"]["median_deg"], rep["after"]["bound"]["median_deg"]],
+                     "bound_p90_deg": [rep["before"]["bound"]["p90_deg"], rep["after"]["bound"]["p90_deg"]],
+                     "ambiguity_mean": [rep["before"]["ambiguity_mean"], rep["after"]["ambiguity_mean"]],
+                     "constraints_ok": rep["after"]["constraints"]["ok"],
+                     "antennas": [{"tag": t, "azimuth_deg": float(a), "elevation_deg": float(e)}
+                                  for t, a, e in zip(layout.tags, layout.az_deg, layout.el_deg, strict=True)]}
+    return ctx
+
+
+def step_mesh(ctx: dict) -> dict:
+    """Mesh the lens as a printable 3MF (pockets at the bundle's layout), with its print report."""
+    if ctx["mesh_resolution_mm"] is not None and ctx["mesh_resolution_mm"] <= 0:
+        ctx["mesh"] = None
+        return ctx
+    from wi2sar.fabrication import build_lens_mesh
+
+    spec = ctx["spec"]
+    if "layout" in ctx["files"]:
+        spec = spec.with_overrides(layout=str(Path(ctx["files"]["layout"]).resolve()))
+    rep = build_lens_mesh(spec, ctx["out"] / "lens.3mf", resolution_mm=ctx["mesh_resolution_mm"])
+    d = rep.to_dict()
+    ctx["files"]["mesh"] = str(ctx["out"] / "lens.3mf")
+    for key, suffix in (("mesh_report", ".report.md"), ("mesh_cutaway", ".cutaway.png")):
+        if (ctx["out"] / f"lens.3mf{suffix}").is_file():
+            ctx["files"][key] = str(ctx["out"] / f"lens.3mf{suffix}")
+    ctx["mesh"] = {k: d.get(k) for k in ("triangles", "volume_cm3", "mass_g", "min_wall_mm", "seconds",
+                                          "filament_m", "cost_usd", "resolution_mm", "max_shell_error")}
+    return ctx
+
+
 STEPS: list[tuple[str, Callable[[dict], dict]]] = [
     ("pattern", step_pattern), ("template", step_template), ("plots", step_plots), ("fit", step_fit),
-    ("report", step_report),
+    ("layout", step_layout), ("mesh", step_mesh), ("report", step_report),
 ]
 
 
-def run_design(lens_path: str | Path, out_dir: str | Path, chamber: str | None = None, command: str = "") -> dict:
+def run_design(lens_path: str | Path, out_dir: str | Path, chamber: str | None = None, command: str = "",
+               antennas: int = 10, layout_steps: int = 300, mesh_resolution_mm: float | None = None) -> dict:
     """Run every step of STEPS; returns the context (with ``report``). Progress goes to stderr."""
     from tqdm import tqdm
 
@@ -161,7 +244,8 @@ def run_design(lens_path: str | Path, out_dir: str | Path, chamber: str | None =
     if chamber and not Path(chamber).is_file():
         raise UserError(f"--chamber {chamber}: file not found")
     ctx = {"spec": load_lens(lens_path), "out": out, "chamber": chamber, "files": {}, "timings": {},
-           "command": command}
+           "command": command, "layout_antennas": antennas, "layout_steps": layout_steps,
+           "mesh_resolution_mm": mesh_resolution_mm}
     with tqdm(total=len(STEPS), desc="design", file=sys.stderr, unit="step") as bar:
         for name, fn in STEPS:
             bar.set_postfix_str(name)
@@ -176,7 +260,8 @@ def _run(args: argparse.Namespace) -> int:
     import os
 
     os.environ.setdefault("JAX_ENABLE_X64", "1")
-    ctx = run_design(args.lens, args.out, args.chamber, "wi2sar " + " ".join(sys.argv[1:]))
+    ctx = run_design(args.lens, args.out, args.chamber, "wi2sar " + " ".join(sys.argv[1:]), args.antennas,
+                     args.layout_steps, args.mesh_resolution_mm)
     if args.json:
         print(json.dumps(ctx["report"]))
     else:

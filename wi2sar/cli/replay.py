@@ -26,7 +26,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--template", help="template .npz for --mode correlation (default: "
                    "templates/wifi-5g-15cm-measured.npz when it exists, else the chamber-sheet fit)")
     p.add_argument("--mode", default="fused", choices=("single", "fused", "authors", "correlation"),
-                   help="single: likelihood per packet; fused: causal world-frame filter (default); authors: "
+                   help="single: likelihood per packet (posterior mean with the look prior); fused: causal world-frame "
+                   "filter (default); authors: "
                    "the authors' algorithm per packet, no smoothing; correlation: template correlation per packet")
     p.add_argument("--fuse-with", default="none", choices=("none", "authors"),
                    help="fused mode: also fuse the authors' per-packet estimates (hybrid)")

@@ -5,7 +5,9 @@ plain-NumPy implementation of the same search (:mod:`wi2sar.doa.numpy_ref`) and 
 Workload: the paper's 10-antenna layout, the measured chamber template, synthetic snapshots (template
 gains at random lower-hemisphere directions + 2 dB noise). Configuration: 3-deg equal-area grid plus 3
 refinement levels (0.75-deg final patch, then a quadratic-interpolation step): the "1-deg effective
-resolution" (the error on noiseless snapshots is reported to back that).
+resolution" (the error on noiseless snapshots is reported to back that). Robustness on a shared machine:
+warm-up calls first; single latency p50/p99 over thousands of calls; batch throughput best of N runs (the
+median run too).
 """
 
 from __future__ import annotations
@@ -59,7 +61,9 @@ def run(args) -> dict:
     from wi2sar.template.lookup import gains_db, template_arrays
 
     quick = bool(getattr(args, "quick", False))
-    n_single = 200 if quick else 1000
+    n_single = 300 if quick else 3000
+    n_warm = 50
+    best_of = 3 if quick else 7
     batch = 1024 if quick else 8192
     spacing, levels = 3.0, 3
     log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
@@ -84,20 +88,28 @@ def run(args) -> dict:
     t = time.perf_counter()
     jax.block_until_ready(estimate(table, jnp.asarray(y[:batch]), jnp.asarray(mask[:batch]), levels=levels))
     compile_batch = time.perf_counter() - t
-    finder = DirectionFinder(tpl, layout, spacing_deg=spacing, levels=levels)
-    finder.estimate(y[0])
+    finder = DirectionFinder(tpl, layout, spacing_deg=spacing, levels=levels, cone_deg=None)
+    for k in range(n_warm):  # warm-up: compile, caches, allocator
+        finder.estimate(y[k])
     ts = []
     for k in range(n_single):  # numpy in, numpy out: the flight loop's call
         t = time.perf_counter()
-        finder.estimate(y[k])
+        finder.estimate(y[k % m])
         ts.append(time.perf_counter() - t)
     ours_single = _pct(ts)
     yb, mb = jnp.asarray(y[:batch]), jnp.asarray(mask[:batch])
-    reps = 3
-    t = time.perf_counter()
-    for _ in range(reps):
+    jax.block_until_ready(estimate(table, yb, mb, levels=levels))
+    runs = []
+    for _ in range(best_of):  # best of N: the machine is shared, the best run is the least disturbed
+        t = time.perf_counter()
         jax.block_until_ready(estimate(table, yb, mb, levels=levels))
-    ours_tput = batch * reps / (time.perf_counter() - t)
+        runs.append(time.perf_counter() - t)
+    ours_tput = batch / min(runs)
+    ours_tput_median = batch / float(np.median(runs))
+    finder.estimate(y[:batch])
+    t = time.perf_counter()
+    finder.estimate(y[:batch])  # numpy in/out through the DirectionFinder, transfers included
+    finder_tput = batch / (time.perf_counter() - t)
     e_clean = estimate(table, jnp.asarray(clean[:batch].astype(np.float32)), mb, levels=levels)
     err_clean = np.degrees(np.asarray(great_circle_rad(np.asarray(e_clean.u, float), u_true[:batch])))
     e_noisy = estimate(table, yb, mb, levels=levels)
@@ -106,16 +118,21 @@ def run(args) -> dict:
     # --- NumPy implementation of the same search
     log("numpy reference")
     ref = NumpyEstimator(table, levels)
+    for k in range(n_warm):
+        ref.estimate(y[k], mask[k])
     ts = []
-    for k in range(n_single):
+    for k in range(n_single // 3):
         t = time.perf_counter()
         ref.estimate(y[k], mask[k])
         ts.append(time.perf_counter() - t)
     np_single = _pct(ts)
-    nb = min(batch, 1024)
-    t = time.perf_counter()
-    ref.estimate_batch(y[:nb], mask[:nb])
-    np_tput = nb / (time.perf_counter() - t)
+    nb = 256 if quick else 1024
+    runs = []
+    for _ in range(2):
+        t = time.perf_counter()
+        ref.estimate_batch(y[:nb], mask[:nb])
+        runs.append(time.perf_counter() - t)
+    np_tput = nb / min(runs)
 
     # --- the authors' FFT path (their two FFT passes), and with the precomputed autocorrelation
     log("authors' FFT path")
@@ -132,9 +149,9 @@ def run(args) -> dict:
 
     # --- arithmetic bound
     g, n = grid.shape[0], layout.n
-    flops_grid = 2 * 3 * g * n  # three mat-vecs over the (G, N) table
-    flops_refine = levels * 9 * n * (18 + 60)  # frame projections + 4x4 cubic lookups (axisymmetric: 4)
-    flops = flops_grid + flops_refine + 4 * g  # + normalisation/argmax/margin per grid point
+    flops_grid = 2 * 3 * g * n  # the three useful products over the (G, N) table (num, s1, s2)
+    flops_refine = levels * 9 * n * (6 + 8 + 6)  # projection, Horner cubic, three products per candidate
+    flops = flops_grid + flops_refine + 16 * g  # + score, max, first-index, far-lobe (3-d dot, mask, max)
     peak = _peak_gflops()
     bound_us = flops / (peak * 1e9) * 1e6
     table_bytes = int(np.asarray(table.gains).nbytes * 2 + np.asarray(table.dirs).nbytes)
@@ -148,7 +165,10 @@ def run(args) -> dict:
                      "p99_error_noiseless_deg": round(float(np.percentile(err_clean, 99)), 3),
                      "median_error_2db_noise_deg": round(float(np.median(err_noisy)), 2)},
         "compile_s": {"single": round(compile_single, 2), "batch": round(compile_batch, 2)},
-        "ours": {"single": ours_single, "batch_snapshots_per_s": round(ours_tput)},
+        "ours": {"single": ours_single, "batch_snapshots_per_s": round(ours_tput),
+                 "batch_snapshots_per_s_median_run": round(ours_tput_median),
+                 "finder_batch_snapshots_per_s": round(finder_tput), "single_calls": n_single,
+                 "batch_runs": best_of},
         "numpy_same_search": {"single": np_single, "batch_snapshots_per_s": round(np_tput)},
         "authors_fft": paths,
         "ratios": {

@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wi2sar.template.lookup import TemplateArrays, _catmull_rom, antenna_frames, gains_db, interp
+from wi2sar.template.lookup import TemplateArrays, antenna_frames, gains_db, interp
 
 MISSING_DBM = -127.0  # the logs' "no reading" (-127, -128); anything <= this is missing
 Score = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
@@ -36,13 +36,15 @@ KZ = 4096  # z = cos(theta) samples of the fast axisymmetric lookup (max |error|
 class GridTable(NamedTuple):
     """Everything the search needs, as a pytree (pass it to jitted functions, no recompile per table).
 
-    dirs: (G, 3) candidate directions, body frame, z >= 0; gains: (G, N) s_i(u_g) dB; gains_sq: gains^2; gains_t: (N, 2G) [gains^T, gains_sq^T], the batched grid stage's
-    one matmul operand;
+    dirs: (G, 3) candidate directions, body frame, z >= 0; gains: (G, N) s_i(u_g) dB; gains_sq: gains^2;
+    gains_t: (N, 2G) [gains^T, gains_sq^T], the batched grid stage's one matmul operand;
     frames: (N, 3, 3) antenna frames (rows e1, e2, d) rotated into the body frame; tpl: the lookup;
     spacing_rad: () mean grid spacing (the first refinement step is half of it);
     zgain: (KZ + 4,) an axisymmetric template resampled uniformly in z = cos(theta) (B is a smooth
     function of z, even at the poles), padded for the cubic: the refinement's fast path, no arctan/sqrt;
-    () placeholder for general templates; dz: its step.
+    () placeholder for general templates; dz: its step; zcoef: (KZ, 4) the same Catmull-Rom cubic as
+    per-interval polynomial coefficients (c0..c3 in the fraction f), so a lookup is one row gather and
+    a Horner step (5x faster on CPU than four weighted taps); () for general templates.
     """
 
     dirs: jax.Array
@@ -54,6 +56,7 @@ class GridTable(NamedTuple):
     spacing_rad: jax.Array
     zgain: jax.Array
     dz: jax.Array
+    zcoef: jax.Array
 
 
 class Estimate(NamedTuple):
@@ -85,11 +88,14 @@ def build_table(tpl: TemplateArrays, look_dirs: np.ndarray, grid_dirs: np.ndarra
         z = np.linspace(-1.0, 1.0, KZ + 1)
         v = np.asarray(interp(tpl, jnp.asarray(np.arccos(z), dtype), jnp.zeros(z.size, dtype)), float)
         zg = np.concatenate([[2 * v[0] - v[1]], v, [2 * v[-1] - v[-2], 3 * v[-1] - 2 * v[-2]]])
+        p0, p1, p2, p3 = zg[:-3], zg[1:-2], zg[2:-1], zg[3:]
+        zc = np.stack([p1, 0.5 * (p2 - p0), 0.5 * (2 * p0 - 5 * p1 + 4 * p2 - p3), 0.5 * (3 * (p1 - p2) + p3 - p0)],
+                      axis=1)
     else:
-        zg = np.zeros(())
+        zg = zc = np.zeros(())
     gains_t = jnp.concatenate([gains.T, (gains * gains).T], axis=1)
     return GridTable(dirs, gains, gains * gains, gains_t, fr, tpl, jnp.asarray(np.radians(spacing_deg), dtype),
-                     jnp.asarray(zg, dtype), jnp.asarray(2.0 / KZ, dtype))
+                     jnp.asarray(zg, dtype), jnp.asarray(2.0 / KZ, dtype), jnp.asarray(zc, dtype))
 
 
 def table_gains(table: GridTable, u: jax.Array) -> jax.Array:
@@ -98,8 +104,9 @@ def table_gains(table: GridTable, u: jax.Array) -> jax.Array:
         return gains_db(table.tpl, table.frames[:, 2], u, table.frames)
     t = (u @ table.frames[:, 2].T + 1.0) / table.dz
     i = jnp.clip(jnp.floor(t), 0, KZ - 1)
-    w = _catmull_rom(t - i)
-    return jnp.sum(w * table.zgain[i.astype(jnp.int32)[..., None] + jnp.arange(4)], axis=-1)
+    f = t - i
+    c = table.zcoef[i.astype(jnp.int32)]
+    return c[..., 0] + f * (c[..., 1] + f * (c[..., 2] + f * c[..., 3]))
 
 
 def valid_mask(rss_dbm: jax.Array, floor_dbm: float | None = None) -> jax.Array:
@@ -131,15 +138,25 @@ def correlation_score(gains: jax.Array, y: jax.Array, mask: jax.Array, gains_sq:
     return num * jax.lax.rsqrt(jnp.maximum(var, 1e-6))
 
 
-def _correlation_few(gains: jax.Array, y: jax.Array, mask: jax.Array) -> jax.Array:
-    """:func:`correlation_score` for a few candidate rows (K, N), as elementwise sums: vmapped over a batch,
-    XLA's CPU batched small matmuls are far slower than these fused reductions."""
+def _gains_cols(table: GridTable, cand: jax.Array) -> jax.Array:
+    """Template gains (N, K) of the table's antennas for K candidate directions (K, 3): antennas on rows, the
+    layout in which the refinement's products stay small matmuls (vmapped, ~8x faster on CPU than (K, N)
+    with reductions over the antennas)."""
+    if table.zcoef.ndim == 0:
+        return table_gains(table, cand).T
+    t = (table.frames[:, 2] @ cand.T + 1.0) / table.dz
+    i = jnp.clip(jnp.floor(t), 0, KZ - 1)
+    f = t - i
+    c = table.zcoef[i.astype(jnp.int32)]
+    return c[..., 0] + f * (c[..., 1] + f * (c[..., 2] + f * c[..., 3]))
+
+
+def _correlation_cols(gt: jax.Array, y: jax.Array, mask: jax.Array) -> jax.Array:
+    """:func:`correlation_score` for candidate columns gt (N, K) -> (K,)."""
     yn, m, n = _centered(y, mask)
-    num = jnp.sum(gains * yn, axis=-1)
-    gm = gains * m
-    s1 = jnp.sum(gm, axis=-1)
-    var = jnp.sum(gm * gains, axis=-1) - s1 * s1 / jnp.maximum(n, 1.0)
-    return num * jax.lax.rsqrt(jnp.maximum(var, 1e-6))
+    s1 = m @ gt
+    var = m @ (gt * gt) - s1 * s1 / jnp.maximum(n, 1.0)
+    return (yn @ gt) * jax.lax.rsqrt(jnp.maximum(var, 1e-6))
 
 
 def _patch(u0: jax.Array, step: jax.Array, half: int = 1) -> jax.Array:
@@ -245,7 +262,10 @@ def _refine_stage(table: GridTable, y: jax.Array, mask: jax.Array, u: jax.Array,
     step = table.spacing_rad * 0.5
     for level in range(levels):
         cand = _patch(u, step, 1)
-        sc = (_correlation_few if _is_correlation(score) else score)(table_gains(table, cand), y, mask)
+        if _is_correlation(score):
+            sc = _correlation_cols(_gains_cols(table, cand), y, mask)
+        else:
+            sc = score(table_gains(table, cand), y, mask)
         if level == levels - 1:  # last level: jump to the peak of the quadratic through the 3 x 3 scores
             u, peak = _quadratic_peak(u, cand, sc, step, peak)
         else:

@@ -1,6 +1,8 @@
 """Replay real flights: estimate every logged packet, convert to the world frame, score against GPS truth.
 
-Modes: ``single`` (likelihood variant, one packet at a time), ``fused`` (the same likelihoods through the causal
+Modes: ``single`` (likelihood variant, one packet at a time: tempered posterior mean of the Student-t / Tobit
+likelihood, the elevation prior and a von Mises-Fisher look prior around the power-weighted look direction, the
+winner of ``design/replay_study.py``), ``fused`` (the same likelihoods through the causal
 world-frame filter of :mod:`wi2sar.doa.fusion`), ``authors`` (the estimator engineer's authors-compatible mode,
 per packet, without their five-sample smoothing), ``correlation`` (the estimator engineer's DirectionFinder).
 Noise models are fitted on held-out collections (``noise="cv"``): the log's collections are split in two
@@ -143,17 +145,18 @@ def estimate_single(log: FlightLog, model: NoiseModel, rows: np.ndarray, n_grid:
 
 
 def estimate_fused(log: FlightLog, model: NoiseModel, rows: np.ndarray, params: fusion.FusionParams = DEFAULT_PARAMS,
-                   n_grid: int = 1000, extra: tuple | None = None,
-                   look: SingleParams | None = DEFAULT_SINGLE) -> np.ndarray:
+                   n_grid: int = 1000, extra: tuple | None = None, spread_db: float = 1.0,
+                   ll: np.ndarray | None = None) -> np.ndarray:
     """(len(rows), 3) NED posterior-mean direction of the causal filter, per (collection, target) track.
 
     extra: optional (dirs (len(rows), 3) NED, kappa) per-packet point estimates of another estimator, each added
-    as a von Mises-Fisher log-likelihood kappa * (v . u) (hybrid fusion). look: each packet's look prior
-    (:class:`SingleParams` spread_db, kappa; None = none) is added to its likelihood."""
+    as a von Mises-Fisher log-likelihood kappa * (v . u) (hybrid fusion). Each packet's look prior
+    (``params.look_kappa``, weights spread ``spread_db``) is added to its likelihood. ll: optional precomputed
+    (len(rows), K) :func:`world_logliks` over ``fusion.make_grid(n_grid).dirs`` (parameter searches)."""
     grid = fusion.make_grid(n_grid)
-    ll = world_logliks(log, model, np.asarray(grid.dirs), rows)
-    if look is not None:
-        ll = ll + look_loglik(log, rows, np.asarray(grid.dirs), look.spread_db, look.kappa)
+    if ll is None:
+        ll = world_logliks(log, model, np.asarray(grid.dirs), rows)
+    ll = ll + look_loglik(log, rows, np.asarray(grid.dirs), spread_db, params.look_kappa)
     if extra is not None:
         v, kappa = extra
         ll = ll + kappa * np.nan_to_num(np.asarray(v) @ np.asarray(grid.dirs).T)

@@ -111,7 +111,11 @@ class Fusion:
         self.states[target] = st
         v = np.asarray(mean, float)
         b, e = bearing_from_world_dir(v)
-        fused = WorldEstimate(last.t_s, float(b), float(e), float(np.mean([x.quality for x in ests])), v)
+        # quality of the fused direction: the posterior's mean resultant length (1 = concentrated). A broad
+        # posterior's mean points straight down (the grid is the lower hemisphere), so never trust it alone.
+        p = np.exp(np.asarray(st.logp, float) - np.max(np.asarray(st.logp, float)))
+        r = float(np.linalg.norm((p / p.sum()) @ np.asarray(self.grid.dirs, float)))
+        fused = WorldEstimate(last.t_s, float(b), float(e), r, v)
         self.latest[target] = fused
         return fused
 

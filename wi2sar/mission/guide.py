@@ -43,7 +43,7 @@ class GuideParams(NamedTuple):
     descend_ms: float = 1.0
     hold_after_s: float = 8.0  # no fresh estimate: hover
     give_up_s: float = 60.0  # no estimate at all for this long: back to exploration
-    min_quality: float = 0.3
+    min_quality: float = 0.85  # fused posterior's mean resultant length needed to act on an estimate
 
 
 class GuideState(NamedTuple):

@@ -18,9 +18,16 @@ from wi2sar.frames import great_circle_rad, rotation_from_quaternion, world_dir_
 from wi2sar.sim import channel as ch
 
 
-def simulated_pr(log_path: str | Path, template, k_db: float = 10.0, gain_error_db: float = 2.0,
+def simulated_pr(log_path: str | Path, template, k_db: float | None = None, gain_error_db: float | None = None,
                  tx_dbm: float = 12.0, seed: int = 0, noise_floor_dbm: float = -95.0) -> dict:
-    """Median PR (and more) of the estimator on simulated copies of the log's scored rows."""
+    """Median PR (and more) of the estimator on simulated copies of the log's scored rows.
+
+    k_db / gain_error_db default to the scenario defaults (``[radio] rician_k_db``, ``antenna_gain_error_db``).
+    """
+    from wi2sar.sim.scenario import Radio
+
+    k_db = Radio().rician_k_db if k_db is None else k_db
+    gain_error_db = Radio().antenna_gain_error_db if gain_error_db is None else gain_error_db
     from wi2sar.doa.finder import DirectionFinder
     from wi2sar.doa.flightlog import read_flightlog
 
