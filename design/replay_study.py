@@ -70,6 +70,8 @@ def main(argv=None) -> int:
     except Exception as exc:  # the estimator engineer's code may be missing or changing; the study goes on
         print(f"correlation mode skipped: {exc}", file=sys.stderr)
 
+    for name, spread in (("strongest antenna", 1e-3), ("look prior only (1 dB)", 1.0)):  # pointing baselines
+        prs[name] = world_pr(rp.power_look_dirs(log, np.arange(log.rows), spread), np.arange(log.rows))
     for name in ("single", "fused", "fused+authors"):
         prs[name] = np.full(log.rows, np.nan)
     chosen = {}
@@ -98,12 +100,12 @@ def main(argv=None) -> int:
         results = []
         ll_train = rp.world_logliks(log, model, np.asarray(fusion.make_grid(1000).dirs), rows_train)
         for beta, look, q in itertools.product(*CANDIDATES.values()):
-            params = fusion.FusionParams(beta=beta, look_kappa=look, q_rad2_s=q)
+            params = rp.DEFAULT_PARAMS._replace(beta=beta, look_kappa=look, q_rad2_s=q)
             p = world_pr(rp.estimate_fused(log, model, rows_train, params, ll=ll_train), rows_train)
             results.append((_score(metrics.summary(p[ev[rows_train]])), beta, look, q))
             print(f"fold {j} beta {beta} look {look} q {q}: train score {results[-1][0]:.2f}", file=sys.stderr)
         _, beta, look, q = min(results)
-        best = {False: fusion.FusionParams(beta=beta, look_kappa=look, q_rad2_s=q)}
+        best = {False: rp.DEFAULT_PARAMS._replace(beta=beta, look_kappa=look, q_rad2_s=q)}
         best[True] = best[False]  # hybrid: the same filter, plus the authors' per-packet estimates
         ll_test = rp.world_logliks(log, model, np.asarray(fusion.make_grid(1000).dirs), rows_test)
         for hybrid in (False, True):

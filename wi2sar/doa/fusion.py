@@ -34,17 +34,16 @@ class FusionParams(NamedTuple):
     """Process noise: ``q_rad2_s`` (rad^2/s) random turn rate, ``range_m`` assumed range for the motion term,
     ``min_var_rad2`` per-step floor; ``beta`` tempers each snapshot's log-likelihood (successive packets share
     multipath, so they are not independent); ``max_gap_s`` resets the filter; ``look_kappa``: concentration of
-    the per-packet look prior (vMF around the power-weighted look direction, added by the replay to each
-    snapshot's likelihood; unused by :func:`update` itself). Defaults: chosen by ``design/replay_study.py`` on
-    training collections only (fold 0 picks beta 0.3, look 15, q 0.002; fold 1 beta 0.5, look 5, q 0.01; the
-    defaults are the best summed training score)."""
+    the per-packet look prior (vMF around the power-weighted look direction) that the flight replay adds to each
+    snapshot's likelihood (unused by :func:`update` itself). These defaults are the generic filter's (used by the
+    mission loop); the replay's tuned values are ``wi2sar.doa.replay.DEFAULT_PARAMS``."""
 
-    q_rad2_s: float = 0.01
+    q_rad2_s: float = 0.002
     range_m: float = 60.0
     min_var_rad2: float = 0.002
-    beta: float = 0.5
+    beta: float = 1.0
     max_gap_s: float = 60.0
-    look_kappa: float = 5.0
+    look_kappa: float = 0.0
 
 
 class FusionState(NamedTuple):

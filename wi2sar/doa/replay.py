@@ -27,7 +27,9 @@ from wi2sar.errors import UserError
 from wi2sar.frames import azel_from_dir, bearing_from_world_dir, rotation_from_quaternion, world_dir_from_bearing
 
 MODES = ("single", "fused", "authors", "correlation")
-DEFAULT_PARAMS = fusion.FusionParams()
+# Chosen by design/replay_study.py on training collections only: fold 0 picks beta 0.3, look 15, q 0.002; fold 1
+# beta 0.5, look 5, q 0.01; these are the best summed training score.
+DEFAULT_PARAMS = fusion.FusionParams(q_rad2_s=0.01, beta=0.5, max_gap_s=60.0, look_kappa=5.0)
 
 
 class SingleParams(NamedTuple):
