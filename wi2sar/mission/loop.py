@@ -271,9 +271,10 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
                     if tr is None:
                         continue
                     tr.snapshots += 1
-                    pending[s.ta].append((e, {"ta": mac_str(s.ta), "seq": s.seq,
+                    pending[s.ta].append((e, {"ta": mac_str(s.ta), "seq": s.seq, "est_t_s": round(rel_t, 4),
+                                              "est_k": e.k, "est_n": len(snaps), "t_exact": e.t_s,
                                               "rss_dbm": [None if v != v else float(v) for v in s.rss_dbm],
-                                              "rotation": np.round(rep.rotation, 6).ravel().tolist(),
+                                              "rotation": rep.rotation.ravel().tolist(),
                                               "pos_ned": np.round(rep.pos_ned, 3).tolist()}))
             # fusion: the approached target every tick, the others once per decision period (batched)
             if pending and rep.pos_ned is not None:

@@ -55,6 +55,23 @@ def replay(out_dir: str | Path) -> dict:
     gp = GuideParams(**start["guide"])
     plan = np.array(start["plan_ned"], float)
     ground = float(start.get("ground_down_m", 0.0))
+    # re-estimate in the loop's own batches (same rows, same order, same padded size: bit-identical results)
+    batches = defaultdict(list)
+    for s in snaps:
+        batches[s["est_t_s"]].append(s)
+    for group in batches.values():
+        group.sort(key=lambda s: s["est_k"])
+        n = max(max(s["est_k"] for s in group) + 1, group[0].get("est_n", 0))
+        rss = np.full((n, layout.n), np.nan)
+        rots = np.repeat(np.eye(3)[None], n, axis=0)
+        tt = np.zeros(n)
+        for s in group:
+            rss[s["est_k"]] = [np.nan if v is None else v for v in s["rss_dbm"]]
+            rots[s["est_k"]] = np.array(s["rotation"], float).reshape(3, 3)
+            tt[s["est_k"]] = s.get("t_exact", s["t_s"])
+        by_k = {e.k: e for e in est.world(tt, rss, rots)}
+        for s in group:
+            s["_est"] = by_k.get(s["est_k"])
     by_tick = defaultdict(list)
     for s in snaps:
         by_tick[s["fused_t_s"]].append(s)
@@ -67,12 +84,10 @@ def replay(out_dir: str | Path) -> dict:
         while ti < len(ticks) and ticks[ti] <= t + 1e-9:
             group = by_tick[ticks[ti]]
             ti += 1
-            rss = np.array([[np.nan if v is None else v for v in s["rss_dbm"]] for s in group], float)
-            rots = np.array([s["rotation"] for s in group], float).reshape(-1, 3, 3)
-            ests = est.world(np.array([s["t_s"] for s in group]), rss, rots)
             per = defaultdict(list)
-            for e in ests:
-                per[group[e.k]["ta"]].append(e)
+            for s in group:
+                if s["_est"] is not None:
+                    per[s["ta"]].append(s["_est"])
             for ta, lst in per.items():
                 fusion.update(mac_bytes(ta), sorted(lst, key=lambda x: x.t_s), group[0]["speed_ms"])
         pos = np.array(dec["pos_ned"], float)
