@@ -1,16 +1,11 @@
 """End to end: a short simulated mission through the real frame path, with faults; outputs; replay; live check."""
 
 import json
-import math
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
 
-import numpy as np
 import pytest
-
-from wi2sar.mission.estimation import WorldEstimate
-from wi2sar.mission.guide import GuideParams, GuideState, guide_step, zigzag
 
 PSK = "test-only-passphrase-77"
 
@@ -160,31 +155,23 @@ def test_replay_reproduces_every_decision(mission):
     assert len(r["located"]) == 1
 
 
-def test_zigzag_covers_the_area_within_half_spacing():
-    plan = zigzag(400.0, 300.0, 133.0, 80.0)
-    assert np.all(plan[:, 2] == -80.0)
-    rng = np.random.default_rng(0)
-    pts = np.c_[rng.uniform(-150, 150, 3000), rng.uniform(-200, 200, 3000)]  # (north, east)
-    legs_e = np.unique(plan[:, 1])
-    assert np.max(np.min(np.abs(pts[:, 1:2] - legs_e[None]), axis=1)) <= 133.0 / 2 + 1e-9
-
-
-def test_guide_stops_when_the_phone_is_below_and_corrects_stop_geometry():
-    p = GuideParams(stop_el_rad=math.radians(80), stop_count=3)
-    pos = np.array([0.0, 0.0, -30.0])
-    el = math.radians(84.0)
-    st, cmds = GuideState(), []
-    for k in range(3):
-        est = WorldEstimate(float(k), math.radians(90.0), el, 0.9, np.zeros(3))
-        st, c = guide_step(st, est, float(k), pos, 0.0, p)
-        cmds.append(c)
-    assert [c.kind for c in cmds] == ["velocity", "velocity", "located"]
-    tgt = cmds[-1].target_ned_m
-    assert tgt[0] == pytest.approx(0.0, abs=1e-9) and tgt[1] == pytest.approx(30 / math.tan(el))
-    st, c = guide_step(GuideState(), None, 0.0, pos, 0.0, p)
-    assert c.kind == "hold"
-    _, c = guide_step(st, None, 100.0, pos, 0.0, p)
-    assert c.kind == "lost"
+def test_mission_flies_the_flight_stage_survey_and_guidance(mission):
+    """The survey is the flight planner's, uploaded and flown in AUTO; the approach is flight.guidance in GUIDED;
+    the located point goes to the GCS through link.report_target (STATUSTEXT + rally marker)."""
+    _, out = mission
+    tel = [json.loads(x) for x in (out / "telemetry.jsonl").read_text().splitlines()]
+    modes = [r["mode"] for r in tel if r.get("kind") == "mode_set"]
+    assert modes[:3] == ["GUIDED", "AUTO", "GUIDED"]  # takeoff, survey, interrupted for the proven phone
+    texts = [r["text"] for r in tel if r.get("kind") == "statustext"]
+    assert any(t.startswith("WI2SAR target 1: ") for t in texts)
+    assert any(r.get("kind") == "target" and r["index"] == 1 for r in tel)
+    decs = [json.loads(x) for x in (out / "decisions.jsonl").read_text().splitlines()]
+    kinds = [d["kind"] for d in decs]
+    assert "auto" in kinds and "velocity" in kinds and kinds[-1] == "located"
+    assert all(d["reason"] == "approach" for d in decs if d["kind"] == "velocity")  # guidance_step's own reason
+    start = json.loads((out / "mission.jsonl").read_text().splitlines()[0])
+    assert start["mission_items"] == len(start["plan_ned"]) + 2  # home + DO_CHANGE_SPEED + the survey waypoints
+    assert start["guide"]["stop_count"] == 3 and start["guide"]["stop_depression_deg"] == 78.0
 
 
 def test_live_radio_without_radios_says_so_and_exits(tmp_path):

@@ -81,12 +81,15 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
     import jax  # noqa: F401 -- import before timing (first import is slow)
 
     from wi2sar.array import load_layout
+    from wi2sar.flight.guidance import GuidanceState, TargetQueue, guidance_step
+    from wi2sar.flight.link import LinkError
     from wi2sar.mission.estimation import Estimator, Fusion, load_beam
-    from wi2sar.mission.guide import Command, GuideParams, GuideState, guide_step, survey_velocity, zigzag
+    from wi2sar.mission.guide import estimate as to_estimate
+    from wi2sar.mission.guide import guidance_params, survey, survey_complete, vehicle_state
     from wi2sar.mission.vehicles import MavVehicle
     from wi2sar.runtime import nicmap, wpa
     from wi2sar.runtime.aggregate import SnapshotAggregator
-    from wi2sar.runtime.frame import MalformedFrame, mac_str
+    from wi2sar.runtime.frame import MalformedFrame, mac_bytes, mac_str
     from wi2sar.runtime.handshake import HandshakeTracker
     from wi2sar.runtime.radiotap import parse_frame
     from wi2sar.runtime.records import PcapngRing
@@ -119,14 +122,16 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
     range_nlos_m = working_range_m(15.0, sc.radio.sensitivity_dbm, sc.radio.freq_hz, excess_db=NLOS_EXCESS_DB)
     reliable = sc.search.reliable_range_m or working_range_m(15.0, sc.radio.sensitivity_dbm, sc.radio.freq_hz)
     spacing = sc.search.spacing_m or 2 * math.sqrt(max(reliable**2 - sc.drone.alt_m**2, 1.0))
-    plan = zigzag(sc.area.width_m, sc.area.height_m, spacing, sc.drone.alt_m)
-    gp = GuideParams(speed_ms=sc.search.guided_speed_ms, stop_el_rad=math.radians(sc.search.stop_elevation_deg),
-                     stop_count=sc.search.stop_count, final_alt_m=sc.search.final_alt_m)
+    splan, items = survey(sc, spacing)  # the flight stage's survey, flown as a MAVLink mission in AUTO
+    plan = np.c_[splan.waypoints_ne_m, np.full(len(splan.waypoints_ne_m), -sc.drone.alt_m)]
+    gp = guidance_params(sc)
+    ground_down_m = -sc.area.terrain_height_m
     log.write("start", 0.0, scenario=sc.meta.name, source=sc.source, seed=seed, vehicle=vehicle, beam=beam_desc,
               layout=str(sc.resolve(sc.drone.layout)), template=str(sc.resolve(sc.drone.template))
               if sc.drone.template else "", tick_s=tick_s, decide_s=decide_s, plan_ned=np.round(plan, 3).tolist(),
-              guide=gp._asdict(), speed_ms=sc.drone.speed_ms, ground_down_m=-sc.area.terrain_height_m,
-              nics=list(world.nic_ids), spacing_m=spacing, legs=len(plan) // 2,
+              guide=gp._asdict(), speed_ms=sc.drone.speed_ms, ground_down_m=ground_down_m, mission_items=len(items),
+              nics=list(world.nic_ids), spacing_m=splan.spacing_m, legs=len(splan.legs_ne_m),
+              detection=splan.detection,
               networks=[n.ssid for n in sc.networks], victims=len(sc.victims), bystanders=len(world.stations)
               - len(sc.victims), faults=[f.kind for f in sc.faults])
     tlog = None
@@ -150,7 +155,13 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
     warm = np.linspace(-85.0, -60.0, layout.n)[None]
     fusion.update(b"warm-up", estimator.world(np.zeros(1), warm, np.eye(3)[None]), 0.0)
     fusion.reset(b"warm-up")
+    try:  # exploration: the survey uploaded as a mission and flown in AUTO (as ``wi2sar fly survey``)
+        veh.link.upload_mission(items)
+        veh.link.set_mode("AUTO")
+    except LinkError as exc:
+        raise UserError(f"--vehicle {vehicle}: survey upload / AUTO refused ({exc})") from None
     t0 = veh.now()
+    auto_since = t0
     wall_loop0 = time.perf_counter()
     cpu_loop0 = time.process_time()
     log.write("takeoff-done", 0.0, vehicle_t_s=t0)
@@ -164,8 +175,10 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
     nic_silent: set[str] = set()
     faults_seen: list[dict] = []
     link_was_ok = True
-    wp = 0
-    phase, target, gstate = "explore", None, GuideState()
+    phase, target, gstate = "explore", None, GuidanceState.initial()
+    queue = TargetQueue()
+    first_wp_seq = len(items) - len(splan.waypoints_ne_m)
+    resume_seq, last_fed, world_end = first_wp_seq, -math.inf, 0.0
     track_xy: list[tuple[float, float, float, float]] = []  # t, n, e, alt
     next_decide = 0.0
     pending: dict[bytes, list] = defaultdict(list)  # estimates waiting for their target's next fusion step
@@ -188,7 +201,9 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
                 break
             tw = time.perf_counter()
             pos_true, rot_true = veh.truth_pose()
-            caps = world.step(rel_t, rel_t + tick_s, Pose(pos_true, rot_true))
+            t_from = world_end if 0.0 <= rel_t - world_end < 5.0 else rel_t  # mode changes advance the clock
+            caps = world.step(t_from, rel_t + tick_s, Pose(pos_true, rot_true))
+            world_end = rel_t + tick_s
             tw = timer.add("radio world", tw)
             rep = veh.reported()
             snaps = []
@@ -299,64 +314,104 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
                 if not ok:
                     faults_seen.append({"t_s": rel_t, "what": "mavlink link lost"})
                 link_was_ok = ok
-            # decisions
+            # decisions (only from what the autopilot reported and the fused estimates)
             if rel_t >= next_decide and rep.pos_ned is not None and ok:
                 next_decide = rel_t + decide_s
                 pos = rep.pos_ned
+                tel = veh.link.telemetry
                 track_xy.append((rel_t, float(pos[0]), float(pos[1]), float(-pos[2])))
+                if sc.search.guided and max_targets != -1:
+                    for m, tr in tracks.items():
+                        if tr.located_s is None and rel_t >= tr.lost_until_s and m in fusion.latest:
+                            queue.add(mac_str(m), tr.proven_s)
                 if phase == "explore":
-                    cands = [m for m, tr in tracks.items() if tr.located_s is None and rel_t >= tr.lost_until_s
-                             and m in fusion.latest and max_targets != -1]
-                    if cands and sc.search.guided:
-                        target = min(cands, key=lambda m: tracks[m].proven_s)
-                        phase, gstate = "guide", GuideState()
-                        log.write("phase", rel_t, phase="guide", target=mac_str(target))
-                if phase == "guide":
-                    est = fusion.latest.get(target)
-                    gstate, cmd = guide_step(gstate, est, rel_t, pos, -sc.area.terrain_height_m, gp)
-                    if est is not None:
-                        tracks[target].estimates.append((rel_t, float(pos[0]), float(pos[1]), est.bearing_rad,
-                                                         est.el_rad, est.quality))
-                else:
-                    cmd = None
-                    while wp < len(plan) and np.linalg.norm(plan[wp][:2] - pos[:2]) < 3.0:
-                        wp += 1
-                    if wp >= len(plan):
+                    if survey_complete(tel, auto_since, len(items) - 1):
                         end_reason = "plan complete"
                         log.write("phase", rel_t, phase="plan complete")
                         break
-                    v = survey_velocity(pos, plan[wp], sc.drone.speed_ms)
-                    cmd = Command("velocity", tuple(float(x) for x in v), reason=f"survey waypoint {wp}")
-                    for m, tr in tracks.items():
-                        est = fusion.latest.get(m)
-                        if est is not None and tr.located_s is None and rel_t - est.t_s < decide_s:
-                            tr.estimates.append((rel_t, float(pos[0]), float(pos[1]), est.bearing_rad, est.el_rad,
-                                                 est.quality))
-                dlog.write("decision", rel_t, phase=phase, target=mac_str(target) if phase == "guide" else None,
-                           pos_ned=np.round(pos, 3).tolist(), kind=cmd.kind, vel_ned_ms=list(cmd.vel_ned_ms),
-                           target_ned_m=cmd.target_ned_m, reason=cmd.reason, wp=wp)
-                if cmd.kind in ("velocity", "hold"):
-                    veh.velocity(np.array(cmd.vel_ned_ms))
-                elif cmd.kind == "located":
-                    tr = tracks[target]
-                    tr.located_s, tr.located_ned, tr.uncertainty_m = rel_t, cmd.target_ned_m, cmd.uncertainty_m
-                    lat, lon, _ = veh.center.from_ned(cmd.target_ned_m[0], cmd.target_ned_m[1], 0.0)
-                    veh.report(float(lat), float(lon), float(cmd.uncertainty_m), len([1 for x in tracks.values()
-                                                                                      if x.located_s is not None]))
-                    log.write("located", rel_t, mac=mac_str(target), lat_deg=float(lat), lon_deg=float(lon),
-                              uncertainty_m=cmd.uncertainty_m)
-                    veh.velocity(np.zeros(3))
-                    phase, target = "explore", None
-                    n_loc = sum(1 for x in tracks.values() if x.located_s is not None)
-                    if max_targets and n_loc >= max_targets:
-                        end_reason = f"{n_loc} target(s) located"
-                        break
-                elif cmd.kind == "lost":
-                    tracks[target].lost_until_s = rel_t + 60.0
-                    fusion.reset(target)
-                    pending.pop(target, None)
-                    log.write("phase", rel_t, phase="explore", why=f"target {mac_str(target)} lost: {cmd.reason}")
-                    phase, target = "explore", None
+                    nxt = queue.active
+                    if nxt is None and tel.mode == "GUIDED" and veh.link.may_command:  # a failed resume: retry
+                        try:
+                            veh.link.set_current_item(resume_seq)
+                            veh.link.set_mode("AUTO")
+                            auto_since = veh.now()
+                        except LinkError as exc:
+                            log.write("fault", rel_t, what=f"AUTO refused on resume ({exc}); retrying")
+                    if nxt is not None:
+                        try:  # interrupt the survey: GUIDED stops at the stopping point
+                            seq_now = int(tel.mission_seq)
+                            veh.link.set_mode("GUIDED")
+                            resume_seq = max(seq_now, first_wp_seq)
+                            phase, target, gstate, last_fed = "guide", mac_bytes(nxt), GuidanceState.initial(), \
+                                -math.inf
+                            log.write("phase", rel_t, phase="guide", target=nxt, resume_seq=resume_seq)
+                        except LinkError as exc:
+                            log.write("fault", rel_t, what=f"GUIDED refused ({exc}); survey continues")
+                    if phase == "explore":
+                        for m, tr in tracks.items():
+                            est = fusion.latest.get(m)
+                            if est is not None and tr.located_s is None and rel_t - est.t_s < decide_s:
+                                tr.estimates.append((rel_t, float(pos[0]), float(pos[1]), est.bearing_rad,
+                                                     est.el_rad, est.quality))
+                        dlog.write("decision", rel_t, phase="explore", target=None, pos_ned=np.round(pos, 3).tolist(),
+                                   kind="auto", vel_ned_ms=[0.0, 0.0, 0.0], target_ned_m=None,
+                                   reason=f"survey item {tel.mission_seq}", wp=int(tel.mission_seq))
+                if phase == "guide":
+                    est = fusion.latest.get(target)
+                    fresh = est is not None and est.t_s > last_fed
+                    if fresh:
+                        last_fed = est.t_s
+                        tracks[target].estimates.append((rel_t, float(pos[0]), float(pos[1]), est.bearing_rad,
+                                                         est.el_rad, est.quality))
+                    vs = vehicle_state(rel_t, pos, rep.vel_ned, ground_down_m)
+                    gstate, cmd = guidance_step(gstate, to_estimate(est) if fresh else None, vs, gp)
+                    tm = cmd.target_ned_m
+                    dlog.write("decision", rel_t, phase="guide", target=mac_str(target),
+                               pos_ned=np.round(pos, 3).tolist(), vel_rep=np.round(rep.vel_ned, 3).tolist(),
+                               est_t_s=est.t_s if fresh else None, kind=cmd.kind,
+                               vel_ned_ms=list(cmd.vel_ned_ms), yaw_rad=cmd.yaw_rad,
+                               target_ned_m=None if tm is None else [tm[0], tm[1], ground_down_m], reason=cmd.reason,
+                               high=gstate.high_count, wp=resume_seq)
+                    if cmd.kind in ("velocity", "hold"):
+                        veh.velocity(np.array(cmd.vel_ned_ms), cmd.yaw_rad)
+                    else:
+                        tr = tracks[target]
+                        veh.velocity(np.zeros(3))
+                        if cmd.kind == "located":
+                            tr.located_s, tr.uncertainty_m = rel_t, cmd.uncertainty_m
+                            tr.located_ned = (tm[0], tm[1], ground_down_m)
+                            lat, lon, _ = veh.center.from_ned(tm[0], tm[1], 0.0)
+                            done = [(float(la), float(lo)) for la, lo, _ in (veh.center.from_ned(
+                                x.located_ned[0], x.located_ned[1], 0.0) for x in tracks.values()
+                                if x.located_ned is not None)]
+                            veh.report(float(lat), float(lon), float(cmd.uncertainty_m), len(done), done)
+                            queue.done(mac_str(target), True, t_s=rel_t, lat_deg=float(lat), lon_deg=float(lon))
+                            log.write("located", rel_t, mac=mac_str(target), lat_deg=float(lat), lon_deg=float(lon),
+                                      uncertainty_m=cmd.uncertainty_m, reason=cmd.reason)
+                        else:  # lost: back to exploration; the target may be queued again after 60 s
+                            tr.lost_until_s = rel_t + 60.0
+                            fusion.reset(target)
+                            pending.pop(target, None)
+                            queue.done(mac_str(target), False, t_s=rel_t, reason=cmd.reason)
+                            log.write("phase", rel_t, phase="explore", why=f"target {mac_str(target)} lost: "
+                                      f"{cmd.reason}")
+                        n_loc = sum(1 for x in tracks.values() if x.located_s is not None)
+                        if max_targets and n_loc >= max_targets:
+                            end_reason = f"{n_loc} target(s) located"
+                            break
+                        nxt = queue.active
+                        if nxt is not None:  # the next queued target, still in GUIDED
+                            target, gstate, last_fed = mac_bytes(nxt), GuidanceState.initial(), -math.inf
+                            log.write("phase", rel_t, phase="guide", target=nxt, resume_seq=resume_seq)
+                        else:  # resume the survey where it was interrupted
+                            phase, target = "explore", None
+                            try:
+                                veh.link.set_current_item(resume_seq)
+                                veh.link.set_mode("AUTO")
+                                auto_since = veh.now()
+                                log.write("phase", rel_t, phase="explore", resume_seq=resume_seq)
+                            except LinkError as exc:
+                                log.write("fault", rel_t, what=f"AUTO refused on resume ({exc}); retrying")
             # truth for scoring only: when did the drone enter each victim's working range (the paper's
             # discovery latency: the artifact's fitted ranges, Fig. 10c, LoS or under canopy)?
             for st in world.stations:

@@ -32,7 +32,9 @@ def _last_run(rows: list[dict]) -> list[dict]:
 def replay(out_dir: str | Path) -> dict:
     from wi2sar.array import load_layout
     from wi2sar.mission.estimation import Estimator, Fusion, analytic_template
-    from wi2sar.mission.guide import GuideParams, GuideState, guide_step, survey_velocity
+    from wi2sar.flight.guidance import GuidanceParams, GuidanceState, guidance_step
+    from wi2sar.mission.guide import estimate as to_estimate
+    from wi2sar.mission.guide import vehicle_state
     from wi2sar.runtime.frame import mac_bytes
     from wi2sar.template.format import load_template
 
@@ -52,8 +54,7 @@ def replay(out_dir: str | Path) -> dict:
     template = load_template(tpl_path) if tpl_path and Path(tpl_path).is_file() else analytic_template()
     est = Estimator(template, layout)
     fusion = Fusion()
-    gp = GuideParams(**start["guide"])
-    plan = np.array(start["plan_ned"], float)
+    gp = GuidanceParams(**start["guide"])
     ground = float(start.get("ground_down_m", 0.0))
     # re-estimate in the loop's own batches (same rows, same order, same padded size: bit-identical results)
     batches = defaultdict(list)
@@ -77,7 +78,7 @@ def replay(out_dir: str | Path) -> dict:
         by_tick[s["fused_t_s"]].append(s)
     ticks = sorted(by_tick)
     ti = 0
-    gstate, target = GuideState(), None
+    gstate, target, last_fed, prev_phase = GuidanceState.initial(), None, -math.inf, "explore"
     matched, mismatches, located = 0, [], []
     for dec in decs:
         t = dec["t_s"]
@@ -91,20 +92,26 @@ def replay(out_dir: str | Path) -> dict:
             for ta, lst in per.items():
                 fusion.update(mac_bytes(ta), sorted(lst, key=lambda x: x.t_s), group[0]["speed_ms"])
         pos = np.array(dec["pos_ned"], float)
-        if dec["phase"] == "guide":
+        if dec["phase"] == "guide":  # the flight stage's guidance on the re-fused estimates
             tgt = mac_bytes(dec["target"])
-            if tgt != target:
-                target, gstate = tgt, GuideState()
-            gstate, cmd = guide_step(gstate, fusion.latest.get(tgt), t, pos, ground, gp)
-            kind, vel, point = cmd.kind, np.array(cmd.vel_ned_ms), cmd.target_ned_m
+            if tgt != target or prev_phase != "guide":
+                target, gstate, last_fed = tgt, GuidanceState.initial(), -math.inf
+            est = fusion.latest.get(tgt)
+            fresh = est is not None and est.t_s > last_fed
+            if fresh:
+                last_fed = est.t_s
+            vs = vehicle_state(t, pos, np.array(dec.get("vel_rep", [0.0, 0.0, 0.0]), float), ground)
+            gstate, cmd = guidance_step(gstate, to_estimate(est) if fresh else None, vs, gp)
+            kind, vel = cmd.kind, np.array(cmd.vel_ned_ms)
+            point = None if cmd.target_ned_m is None else (*cmd.target_ned_m, ground)
             if kind == "lost":
                 fusion.reset(tgt)
             if kind in ("located", "lost"):
-                target = None
-        else:
-            wp = int(dec["wp"])
-            vel = survey_velocity(pos, plan[min(wp, len(plan) - 1)], float(start["speed_ms"]))
-            kind, point = "velocity", None
+                target, prev_phase = None, "explore"
+            else:
+                prev_phase = "guide"
+        else:  # the survey is the autopilot's (AUTO): nothing to decide but "keep flying it"
+            kind, vel, point, prev_phase = "auto", np.zeros(3), None, "explore"
         ok = kind == dec["kind"] and np.allclose(vel, dec["vel_ned_ms"], atol=2e-2)
         if point is not None or dec.get("target_ned_m") is not None:
             ok = ok and point is not None and dec.get("target_ned_m") is not None and \

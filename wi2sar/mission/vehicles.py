@@ -106,9 +106,11 @@ class MavVehicle:
     def velocity(self, v_ned: np.ndarray, yaw_rad: float | None = None) -> bool:
         return bool(self.link.send_velocity_ned(float(v_ned[0]), float(v_ned[1]), float(v_ned[2]), yaw_rad))
 
-    def report(self, lat: float, lon: float, uncertainty_m: float, index: int) -> None:
+    def report(self, lat: float, lon: float, uncertainty_m: float, index: int,
+               all_targets: tuple | list = ()) -> None:
+        """``link.report_target``: STATUSTEXT, NAMED_VALUE_FLOATs and a rally-point marker per located target."""
         try:
-            self.link.report_target(lat, lon, uncertainty_m, index)
+            self.link.report_target(lat, lon, uncertainty_m, index, all_targets)
         except Exception:  # noqa: BLE001 -- a GCS marker is best effort; the mission log has the result
             self.link.statustext(f"wi2sar: target {index} at {lat:.6f},{lon:.6f} +-{uncertainty_m:.0f} m")
 
