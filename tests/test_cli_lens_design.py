@@ -41,7 +41,8 @@ def test_template_and_design_bundle(tmp_path, capsys):
     assert meta["hpbw_deg"] == tpl.meta["hpbw_deg"] and 10 < tpl.meta["hpbw_deg"] < 40
     assert np.argmax(tpl.gain_db[0]) == 0 and tpl.gain_db[0, 0] - tpl.gain_db[0, 90] > 10
     out = tmp_path / "bundle"
-    assert main(["design", LENS, "--out", str(out), "--json"]) == 0
+    # the optics part of the bundle on the paper lens; mesh and layout steps: tests/test_design_bundle.py
+    assert main(["design", LENS, "--out", str(out), "--json", "--antennas", "0", "--mesh-resolution-mm", "0"]) == 0
     report = json.loads(capsys.readouterr().out)
     for name in ("template.npz", "pattern_polar.png", "pattern_gain.png", "report.md", "report.json"):
         assert (out / name).is_file(), name

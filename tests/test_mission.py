@@ -164,7 +164,7 @@ def test_mission_flies_the_flight_stage_survey_and_guidance(mission):
     assert modes[:3] == ["GUIDED", "AUTO", "GUIDED"]  # takeoff, survey, interrupted for the proven phone
     texts = [r["text"] for r in tel if r.get("kind") == "statustext"]
     assert any(t.startswith("WI2SAR target 1: ") for t in texts)
-    assert any(r.get("kind") == "target" and r["index"] == 1 for r in tel)
+    assert any(r.get("kind") == "target" and r.get("index") == 1 for r in tel)
     decs = [json.loads(x) for x in (out / "decisions.jsonl").read_text().splitlines()]
     kinds = [d["kind"] for d in decs]
     assert "auto" in kinds and "velocity" in kinds and kinds[-1] == "located"
@@ -189,3 +189,68 @@ def test_cli_bad_input_is_one_line(tmp_path):
     p = subprocess.run([sys.executable, "-m", "wi2sar", "mission", "--scenario", str(tmp_path / "no.toml"),
                         "--out", str(tmp_path / "o")], capture_output=True, text=True, timeout=120)
     assert p.returncode == 2 and p.stderr.strip().count("\n") == 0 and "not found" in p.stderr
+
+
+def test_live_loop_wiring_with_replayed_captures_and_hostapd_events(mission, tmp_path, root):
+    """The live path's loop with fake sources: the recorded mission's pcapng frames (radiotap + 802.11 with the
+    real handshake) replayed through FrameSource, plus a hostapd control event; the same parser, M2-MIC
+    verifier, aggregator, estimator, fusion and flight guidance run on them."""
+    import dataclasses
+
+    from wi2sar.mission.live import FrameSource
+    from wi2sar.mission.loop import run_mission
+    from wi2sar.runtime.capture import Source, replay
+    from wi2sar.runtime.hostapd import parse_event
+    from wi2sar.sim.scenario import load_scenario
+
+    res, out = mission
+    path = tmp_path / "s.toml"
+    path.write_text(SCENARIO.replace("{layout}", str(root / "lenses" / "layouts" / "paper-2024.json")))
+    sc = load_scenario(path)
+    sc = dataclasses.replace(sc, victims=(), bystanders=(), faults=(), meta=dataclasses.replace(sc.meta, duration_s=50))
+    start = json.loads((out / "mission.jsonl").read_text().splitlines()[0])
+    nics = start["nics"]
+    from wi2sar.sim.world import nic_mac
+
+    bssids = {n: nic_mac(k) for k, n in enumerate(nics)}
+
+    class Watcher:  # hostapd's EventWatcher, as the runtime tests drive it
+        def __init__(self):
+            self.sent = False
+
+        def poll(self, timeout_s=0.0):
+            if self.sent:
+                return []
+            self.sent = True
+            return [("wlan9", parse_event("<3>AP-STA-CONNECTED 02:11:22:33:44:55"))]
+
+        def close(self):
+            pass
+
+    caps = replay([Source(p, None) for p in sorted(out.glob("frames-*.pcapng"))], {n: n for n in nics})
+    src = FrameSource(caps, nics, bssids,
+                      watcher=Watcher(), iface_ssid={"wlan9": b"TestFamilyNet"})
+    live = run_mission(sc, tmp_path / "live", seed=4, progress=False, write_pictures=False, radio=src)
+    victim = res["targets"][0]["mac"]
+    proven = {t["mac"] for t in live["targets"] if t["proven"]}
+    assert proven == {victim, "02:11:22:33:44:55"}
+    assert live["counters"]["handshake"]["verified"] >= 1 and live["counters"]["frames"] > 100
+    assert src.counters["capture_events"] == live["counters"]["frames"] + live["counters"]["malformed"]
+    events = [json.loads(x) for x in (tmp_path / "live" / "mission.jsonl").read_text().splitlines()]
+    methods = {e["mac"]: e["method"] for e in events if e["event"] == "proven"}
+    assert methods == {victim: "m2-mic", "02:11:22:33:44:55": "hostapd"}
+    assert any(e["event"] == "phase" and e.get("phase") == "guide" and e["target"] == victim for e in events)
+    snaps = (tmp_path / "live" / "snapshots.jsonl").read_text().splitlines()
+    assert sum(1 for s in snaps if json.loads(s)["ta"] == victim) > 20
+
+
+def test_live_dry_run_of_the_shipped_config_lists_every_command(root):
+    p = subprocess.run([sys.executable, "-m", "wi2sar", "mission", "--radio", "live", "--config",
+                        str(root / "runtime" / "onboard.toml"), "--dry-run"], capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 3
+    last = p.stderr.strip().splitlines()[-1]
+    assert last.startswith("wi2sar: no Wi-Fi radios on this machine: wlan0")
+    for cmd in ("iw dev wlan0 interface add monwlan0 type monitor", "/usr/sbin/hostapd", "hostapd-wlan4.conf",
+                "monitor-interfaces.sh up", "AF_PACKET raw sockets on monwlan0", "ATTACH", "MAVLink"):
+        assert cmd in p.stderr, cmd

@@ -196,6 +196,7 @@ def step_layout(ctx: dict) -> dict:
                      "bound_p90_deg": [rep["before"]["bound"]["p90_deg"], rep["after"]["bound"]["p90_deg"]],
                      "ambiguity_mean": [rep["before"]["ambiguity_mean"], rep["after"]["ambiguity_mean"]],
                      "constraints_ok": rep["after"]["constraints"]["ok"],
+                     "loss": [rep["loss_first"], rep["loss_last"]],
                      "antennas": [{"tag": t, "azimuth_deg": float(a), "elevation_deg": float(e)}
                                   for t, a, e in zip(layout.tags, layout.az_deg, layout.el_deg, strict=True)]}
     return ctx

@@ -2,7 +2,8 @@
 
     wi2sar mission --scenario S.toml [--vehicle sim|CONN] [--seed N] [--speed X] --out DIR [--json]
     wi2sar mission --replay DIR [--json]
-    wi2sar mission --radio live --config runtime/onboard.toml [--vehicle CONN] [--dry-run]
+    wi2sar mission --radio live --config runtime/onboard.toml --scenario PLAN.toml --vehicle CONN --out DIR
+                   [--dry-run]   (PLAN.toml: the search area/plan; networks and lens from the onboard config)
 
 The JSON result has ``sim_seconds``, ``wall_seconds`` and ``targets`` [{id, mac, proven, first_heard_s,
 located_s, lat, lon, error_m, ...}]; DIR gets map.png, timeline.png, mission.geojson/.kml and the logs.
@@ -52,7 +53,8 @@ def _run(args: argparse.Namespace) -> int:
 
         if not args.config:
             raise UserError("--radio live needs --config onboard.toml (example: runtime/onboard.toml)")
-        return run_live(args.config, args.vehicle, args.dry_run, lambda s: print(s, file=sys.stderr))
+        return run_live(args.config, args.vehicle, args.dry_run, lambda s: print(s, file=sys.stderr),
+                        scenario=args.scenario, out=args.out, progress=not args.quiet)
     if not args.scenario:
         raise UserError("--scenario S.toml is required (or --replay DIR, or --radio live --config C)")
     if not args.out:

@@ -128,6 +128,16 @@ def _centered(y: jax.Array, mask: jax.Array):
     return yn, m, n
 
 
+# Floor on a candidate's de-meaned template power, per antenna (dB^2, i.e. 0.1 dB rms): a pattern flatter than that
+# (the back lobe) carries no direction information; without the floor the variance, a difference of large sums,
+# cancels to ~0 there and rho exceeds 1 (spurious peaks). rho is also clipped to [-1, 1].
+GAIN_VAR_FLOOR_DB2 = 0.01
+
+
+def _rho(num: jax.Array, var: jax.Array, n: jax.Array) -> jax.Array:
+    return jnp.clip(num * jax.lax.rsqrt(jnp.maximum(var, GAIN_VAR_FLOOR_DB2 * jnp.maximum(n, 1.0))), -1.0, 1.0)
+
+
 def correlation_score(gains: jax.Array, y: jax.Array, mask: jax.Array, gains_sq: jax.Array | None = None) -> jax.Array:
     """The paper's masked de-meaned correlation rho for each row of ``gains`` (G, N) -> (G,), in [-1, 1]."""
     yn, m, n = _centered(y, mask)
@@ -135,7 +145,7 @@ def correlation_score(gains: jax.Array, y: jax.Array, mask: jax.Array, gains_sq:
     s1 = gains @ m
     s2 = (gains * gains if gains_sq is None else gains_sq) @ m
     var = s2 - s1 * s1 / jnp.maximum(n, 1.0)
-    return num * jax.lax.rsqrt(jnp.maximum(var, 1e-6))
+    return _rho(num, var, n)
 
 
 def _gains_cols(table: GridTable, cand: jax.Array) -> jax.Array:
@@ -156,7 +166,7 @@ def _correlation_cols(gt: jax.Array, y: jax.Array, mask: jax.Array) -> jax.Array
     yn, m, n = _centered(y, mask)
     s1 = m @ gt
     var = m @ (gt * gt) - s1 * s1 / jnp.maximum(n, 1.0)
-    return (yn @ gt) * jax.lax.rsqrt(jnp.maximum(var, 1e-6))
+    return _rho(yn @ gt, var, n)
 
 
 def _patch(u0: jax.Array, step: jax.Array, half: int = 1) -> jax.Array:
@@ -234,7 +244,7 @@ def _correlation_rows(table: GridTable, y: jax.Array, mask: jax.Array) -> jax.Ar
     c, g = y.shape[0], table.dirs.shape[0]
     p = jnp.concatenate([yn, m]) @ table.gains_t  # (2C, 2G)
     num, s1, s2 = p[:c, :g], p[c:, :g], p[c:, g:]
-    return num * jax.lax.rsqrt(jnp.maximum(s2 - s1 * s1 / jnp.maximum(n, 1.0), 1e-6))
+    return _rho(num, s2 - s1 * s1 / jnp.maximum(n, 1.0), n)
 
 
 def _grid_stage(table: GridTable, y: jax.Array, mask: jax.Array, score: Score, lobe_deg: float,

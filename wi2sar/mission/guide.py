@@ -27,7 +27,7 @@ def survey(sc, spacing_m: float):
 
     plan = survey_plan(sc.area.center_lat_deg, sc.area.center_lon_deg, width_m=sc.area.width_m,
                        height_m=sc.area.height_m, spacing_m=spacing_m, alt_m=sc.drone.alt_m,
-                       speed_ms=sc.drone.speed_ms)
+                       speed_ms=sc.drone.speed_ms, sweep_deg=sc.search.sweep_deg)
     lat0, lon0, _ = plan.waypoints_lla[0]
     plan = dataclasses.replace(plan, home_lat_deg=float(lat0), home_lon_deg=float(lon0))
     return plan, mission_items(plan, takeoff=False, rtl=False)

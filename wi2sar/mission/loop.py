@@ -76,8 +76,12 @@ class _Timer:
 
 def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehicle: str = "sim",
                 speed: float | None = None, progress: bool = True, tick_s: float = 0.2,
-                decide_s: float = 1.0, write_pictures: bool = True, explore_rate_hz: float = 2.0) -> dict:
-    """Fly one mission; returns the JSON-able result (see ``wi2sar mission --help``)."""
+                decide_s: float = 1.0, write_pictures: bool = True, explore_rate_hz: float = 2.0,
+                radio=None) -> dict:
+    """Fly one mission; returns the JSON-able result (see ``wi2sar mission --help``).
+
+    ``radio``: None = the simulated ``RadioWorld``; else a source with its interface (``mission.live.FrameSource``:
+    live monitor capture + hostapd, or replayed captures) -- everything after the frame bytes is the same."""
     import jax  # noqa: F401 -- import before timing (first import is slow)
 
     from wi2sar.array import load_layout
@@ -110,7 +114,7 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
     slog = JsonLog(out / "snapshots.jsonl")
     layout = load_layout(sc.resolve(sc.drone.layout))
     template, beam_desc = load_beam(sc)
-    world = RadioWorld(sc, layout, seed, beam=Beam(layout.look_dirs(), template))
+    world = RadioWorld(sc, layout, seed, beam=Beam(layout.look_dirs(), template)) if radio is None else radio
     estimator = Estimator(template, layout)
     fusion = Fusion()
     nmap = nicmap.from_layout(layout, macs=dict(world.bssids))
@@ -162,6 +166,8 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
         raise UserError(f"--vehicle {vehicle}: survey upload / AUTO refused ({exc})") from None
     t0 = veh.now()
     auto_since = t0
+    if hasattr(world, "zero"):
+        world.zero(0.0)
     wall_loop0 = time.perf_counter()
     cpu_loop0 = time.process_time()
     log.write("takeoff-done", 0.0, vehicle_t_s=t0)
@@ -207,6 +213,17 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
             tw = timer.add("radio world", tw)
             rep = veh.reported()
             snaps = []
+            if radio is not None:  # live: hostapd's own view (a completed 4-way handshake proves the PSK too)
+                for conf in world.poll():
+                    log.write("fault", rel_t, what=f"hostapd {conf} exited; restarted")
+                for ssid, ev in world.hostapd_events():
+                    log.write("hostapd", rel_t, name=ev.name, mac=ev.mac)
+                    if ev.name in ("AP-STA-CONNECTED", "EAPOL-4WAY-HS-COMPLETED") and ev.mac:
+                        sta = mac_bytes(ev.mac)
+                        if sta not in registry.proven:
+                            registry.prove(sta, ssid, "hostapd", rel_t)
+                            tracks[sta] = Track(sta, ssid.decode(), rel_t, first_heard.get(sta, rel_t))
+                            log.write("proven", rel_t, mac=ev.mac, ssid=ssid.decode(), method="hostapd")
             for cap in caps:
                 try:
                     fr = parse_frame(cap.data)
@@ -368,7 +385,9 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
                     tm = cmd.target_ned_m
                     dlog.write("decision", rel_t, phase="guide", target=mac_str(target),
                                pos_ned=np.round(pos, 3).tolist(), vel_rep=np.round(rep.vel_ned, 3).tolist(),
-                               est_t_s=est.t_s if fresh else None, kind=cmd.kind,
+                               est_t_s=est.t_s if fresh else None,
+                               est=[round(math.degrees(est.bearing_rad), 2), round(math.degrees(est.el_rad), 2),
+                                    round(est.quality, 4)] if fresh else None, kind=cmd.kind,
                                vel_ned_ms=list(cmd.vel_ned_ms), yaw_rad=cmd.yaw_rad,
                                target_ned_m=None if tm is None else [tm[0], tm[1], ground_down_m], reason=cmd.reason,
                                high=gstate.high_count, wp=resume_seq)

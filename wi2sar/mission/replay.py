@@ -31,8 +31,8 @@ def _last_run(rows: list[dict]) -> list[dict]:
 
 def replay(out_dir: str | Path) -> dict:
     from wi2sar.array import load_layout
-    from wi2sar.mission.estimation import Estimator, Fusion, analytic_template
     from wi2sar.flight.guidance import GuidanceParams, GuidanceState, guidance_step
+    from wi2sar.mission.estimation import Estimator, Fusion, analytic_template
     from wi2sar.mission.guide import estimate as to_estimate
     from wi2sar.mission.guide import vehicle_state
     from wi2sar.runtime.frame import mac_bytes

@@ -83,7 +83,8 @@ class Drone:
 
 @dataclass(frozen=True)
 class Search:
-    spacing_m: float = 0.0  # zigzag leg spacing; 0 = 2 x reliable range from the channel model
+    spacing_m: float = 0.0  # survey leg spacing; 0 = 2 x reliable range from the channel model
+    sweep_deg: float = 0.0  # survey leg bearing, clockwise from north (0: north-south legs from the south-west)
     reliable_range_m: float = 0.0  # 0 = from the channel model
     stop_elevation_deg: float = 80.0
     stop_count: int = 3
@@ -275,6 +276,7 @@ def _check(s: Scenario, src: str) -> None:
     need(q.spacing_m >= 0 and q.reliable_range_m >= 0, "[search] spacing_m", "a non-negative distance")
     need(45 <= q.stop_elevation_deg < 90, "[search] stop_elevation_deg", "an elevation in [45, 90) degrees")
     need(1 <= q.stop_count <= 50, "[search] stop_count", "an integer in [1, 50]")
+    need(0.0 <= q.sweep_deg < 180.0, "[search] sweep_deg", "a leg bearing in [0, 180) degrees")
     need(q.final_alt_m >= d.min_alt_m, "[search] final_alt_m", "at least [drone] min_alt_m")
     need(0 <= q.max_targets <= 100, "[search] max_targets", "an integer in [0, 100]")
     need(len(s.networks) >= 1, "[[network]]", "at least one known network")
