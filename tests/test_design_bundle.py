@@ -13,7 +13,8 @@ def _small_lens(tmp_path, root):
     text = (root / "lenses" / "wifi-5g-15cm.toml").read_text()
     text = text.replace("radius_m = 0.075", "radius_m = 0.026").replace("freq_hz = 5.745e9", "freq_hz = 24e9")
     text = text.replace("cell_m = 0.010 ", "cell_m = 0.005 ").replace("width_m = 0.010", "width_m = 0.003")
-    text = text.replace("length_m = 0.030", "length_m = 0.010")  # a 24 GHz patch: 10 of them fit on the sphere.replace('name = "wifi-5g-15cm"', 'name = "small"')
+    text = text.replace("length_m = 0.030", "length_m = 0.010")  # a 24 GHz patch: 10 of them fit on the sphere
+    text = text.replace('name = "wifi-5g-15cm"', 'name = "small"')
     text = text.replace('layout = "layouts/paper-2024.json"', f'layout = "{root / "lenses/layouts/paper-2024.json"}"')
     path = tmp_path / "small.toml"
     path.write_text(text)

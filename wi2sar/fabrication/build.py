@@ -235,7 +235,6 @@ def build_lens_mesh(spec: LensSpec, out_path: str | Path, options: BuildOptions 
     file_bytes = export.export_arrays(v, f, out)
     timings["export"] = time.perf_counter() - t0
     geometry_s = time.perf_counter() - t_start
-    del v, f
 
     mat = spec.material
     mass_g = volume_mm3 * 1e-3 * mat.density_g_cm3
@@ -247,18 +246,25 @@ def build_lens_mesh(spec: LensSpec, out_path: str | Path, options: BuildOptions 
     shells: list[report.Shell] = []
     checks = report.MeshChecks("not measured", False, False, 0, 0, -1)
     picture = None
+    written = None
     if opts.measure:
         t0 = time.perf_counter()
-        tm = export.load_mesh(out)
-        checks = report.mesh_checks(tm)
-        solid = export.manifold_from_trimesh(tm)
-        del tm
-        shells = report.measure_shells(solid, edges, targets, skin, lambda rr: features.sphere_segments(rr, h))
-        timings["measure"] = time.perf_counter() - t0
+        written = export.verify_written(out, v, f)  # the file is exactly (v, f): measure the arrays
+        timings["verify_file"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        solid = m3d.Manifold(m3d.Mesh(np.ascontiguousarray(v, dtype=np.float32), np.ascontiguousarray(f, np.uint32)))
+        checks = report.mesh_checks_arrays(v, f, solid)
+        timings["topology"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        shells = report.measure_shells_arrays(v, f, edges, targets, skin)
+        timings["shells"] = time.perf_counter() - t0
         if opts.picture:
+            t0 = time.perf_counter()
             picture = report.cut_away_png(solid, shells, str(out) + ".cutaway.png",
                                           f"{spec.name}: graded sheet gyroid, {h:g} mm mesh")
+            timings["picture"] = time.perf_counter() - t0
         del solid
+    del v, f
     lattice_shells = [s for s in shells if not s.in_skin and s.r_inner_mm >= a - 1e-9]
     max_err = max((abs(s.error) for s in lattice_shells), default=None)  # None: no shell beyond one cell
     slicer = None
@@ -281,7 +287,7 @@ def build_lens_mesh(spec: LensSpec, out_path: str | Path, options: BuildOptions 
         shells=shells, max_shell_error=max_err, checks=checks, file_bytes=int(file_bytes),
         seconds=round(geometry_s, 3), timings_s={k_: round(v, 3) for k_, v in timings.items()},
         calibration={"raw_mesh_bias_thinnest_wall": raw_bias, **mcal.to_dict()}, features=feats,
-        slicer=slicer, picture=picture, extra={"surface_deviation_mm": deviation})
+        slicer=slicer, picture=picture, extra={"surface_deviation_mm": deviation, "written_file": written})
     if opts.markdown:
         Path(str(out) + ".report.md").write_text(rep.to_markdown())
     return rep

@@ -103,6 +103,63 @@ def load_mesh(path: str | Path):
     return obj
 
 
+_STL_RECORD = np.dtype([("normal", "<f4", (3,)), ("v", "<f4", (3, 3)), ("attr", "<u2")])
+
+
+def read_stl_triangles(path: str | Path) -> np.ndarray:
+    """Corner coordinates (F, 3, 3) float32 of a binary STL, read with numpy."""
+    with open(path, "rb") as fh:
+        fh.seek(80)
+        n = int(np.frombuffer(fh.read(4), "<u4")[0])
+        rec = np.fromfile(fh, dtype=_STL_RECORD, count=n)
+    if len(rec) != n:
+        raise RuntimeError(f"{path}: truncated STL ({len(rec)} of {n} triangles)")
+    return rec["v"]
+
+
+def read_3mf_arrays(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (V, 3) and faces (F, 3) of a one-object 3MF as written by ``write_3mf`` (numpy parse)."""
+    import zipfile
+
+    with zipfile.ZipFile(path) as z:
+        xml = z.read("3D/3dmodel.model")
+    head, rest = xml.split(b"<vertices>", 1)
+    vpart, rest = rest.split(b"</vertices>", 1)
+    tpart = rest.split(b"<triangles>", 1)[1].split(b"</triangles>", 1)[0]
+    keep = bytes(range(256)).translate(None, b"0123456789.-e")
+    table = bytes.maketrans(keep, b" " * len(keep))
+    v = np.array(vpart.translate(table).split(), dtype=np.float64).reshape(-1, 3)
+    tpart = tpart.replace(b"v1=", b"").replace(b"v2=", b"").replace(b"v3=", b"")
+    f = np.array(tpart.translate(table).split(), dtype=np.int64).reshape(-1, 3)
+    return v, f
+
+
+def verify_written(path: str | Path, v: np.ndarray, f: np.ndarray) -> dict:
+    """Prove the written file is exactly the mesh (v (V, 3), f (F, 3)): same triangles, corner by corner, and
+    no two vertices with equal file coordinates (so a reader that merges equal vertices, as slicers and
+    trimesh do, rebuilds exactly f). Raises RuntimeError otherwise; returns what was compared."""
+    p = Path(path)
+    f = np.asarray(f, dtype=np.int64)
+    if p.suffix.lower() == ".stl":
+        v_file = np.asarray(v, dtype=np.float32)
+        tri = read_stl_triangles(p)
+        same = len(tri) == len(f) and all(np.array_equal(tri[i0:i0 + 1_000_000], v_file[f[i0:i0 + 1_000_000]])
+                                          for i0 in range(0, len(f), 1_000_000))
+        tol = 0.0
+    else:
+        v_file, f_file = read_3mf_arrays(p)
+        tol = 5.1e-6  # coordinates written to 1e-5 mm
+        same = (f_file.shape == f.shape and np.array_equal(f_file, f) and v_file.shape == np.shape(v)
+                and float(np.abs(v_file - np.asarray(v, np.float64)).max()) <= tol)
+    if not same:
+        raise RuntimeError(f"{p}: the written file differs from the mesh that was measured")
+    distinct = len(np.unique(np.ascontiguousarray(v_file).view(np.dtype((np.void, v_file.dtype.itemsize * 3)))))
+    if distinct != len(v_file):
+        raise RuntimeError(f"{p}: {len(v_file) - distinct} vertices coincide in the file (a reader would merge them)")
+    return {"triangles": int(len(f)), "vertices": int(len(v_file)), "max_coordinate_error_mm": tol,
+            "distinct_vertices": True}
+
+
 def manifold_from_trimesh(tm) -> m3d.Manifold:
     """manifold3d solid from a trimesh mesh (after a file round trip)."""
     return m3d.Manifold(m3d.Mesh(np.ascontiguousarray(tm.vertices, dtype=np.float32),
@@ -150,6 +207,18 @@ def _drop_opposite_pairs(f: np.ndarray) -> np.ndarray:
     _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
     dup = cnt[inv.ravel()] > 1
     return f[~dup] if dup.any() else f
+
+
+def closed_and_oriented(f: np.ndarray, n_verts: int) -> tuple[bool, bool]:
+    """(closed: every undirected edge in exactly two faces, oriented: and those two run opposite ways)."""
+    f = np.asarray(f, dtype=np.int64)
+    d = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    und = np.sort(np.minimum(d[:, 0], d[:, 1]) * n_verts + np.maximum(d[:, 0], d[:, 1]))
+    starts = np.r_[True, und[1:] != und[:-1]]
+    counts = np.diff(np.r_[np.flatnonzero(starts), len(und)])
+    del und
+    closed = bool(np.all(counts == 2))
+    return closed, closed and is_closed_oriented(f, n_verts)
 
 
 def is_closed_oriented(f: np.ndarray, n_verts: int) -> bool:

@@ -1,5 +1,9 @@
-"""Print report: measured on the exported mesh (shell fractions by exact booleans with spheres, bodies by
-signed volume, degenerate faces), JSON + markdown, and a cut-away picture."""
+"""Print report: measured on the exported mesh (shell fractions by the flux of a ball-indicator field through
+the surface, bodies by signed volume, degenerate faces), JSON + markdown, and a cut-away picture.
+
+The shell volumes are hand-written (numpy) because 15 manifold3d booleans with fine spheres cost 30-200 s on
+the 3.8 M-triangle lens; ``ball_volumes`` (booleans) stays as the independent reference the tests compare to.
+"""
 
 from __future__ import annotations
 
@@ -125,10 +129,88 @@ def ball_volumes(solid: m3d.Manifold, radii_mm: np.ndarray, segments) -> tuple[n
     return vol, ball_vol
 
 
-def measure_shells(solid: m3d.Manifold, edges_mm: np.ndarray, targets: np.ndarray, skin_mm: float,
-                   segments) -> list[Shell]:
-    """Achieved PLA fraction in each shell [edges[i], edges[i+1]] of the solid. targets: (S,)."""
-    vol, bvol = ball_volumes(solid, edges_mm, segments)
+def _solid_angles(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Signed solid angle (N,) that triangles with corners a, b, c (N, 3) subtend at the origin
+    (Van Oosterom & Strackee); positive for a triangle wound counter-clockwise seen from outside."""
+    la, lb, lc = (np.sqrt(np.einsum("ij,ij->i", x, x)) for x in (a, b, c))
+    num = np.einsum("ij,ij->i", a, np.cross(b, c))
+    den = la * lb * lc + np.einsum("ij,ij->i", a, b) * lc + np.einsum("ij,ij->i", a, c) * lb \
+        + np.einsum("ij,ij->i", b, c) * la
+    return 2.0 * np.arctan2(num, den)
+
+
+def _tet_volumes(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    return np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0
+
+
+def _radial_bounds(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper bounds (N,) of |x| over each triangle (upper exact: the ball is convex)."""
+    cen = (a + b + c) / 3.0
+    dc = np.sqrt(np.max([np.einsum("ij,ij->i", x - cen, x - cen) for x in (a, b, c)], axis=0))
+    hi = np.sqrt(np.max([np.einsum("ij,ij->i", x, x) for x in (a, b, c)], axis=0))
+    return np.maximum(np.sqrt(np.einsum("ij,ij->i", cen, cen)) - dc, 0.0), hi
+
+
+def _straddling_flux(a: np.ndarray, b: np.ndarray, c: np.ndarray, r: float, levels: int) -> float:
+    """Flux of F_r (see ``ball_volumes_flux``) through triangles that cross the sphere |x| = r: split 4 ways
+    ``levels`` times (keeping only pieces that still cross), then each remaining piece weighted by the
+    radial fraction of it inside."""
+    total = 0.0
+    for level in range(levels + 1):
+        lo, hi = _radial_bounds(a, b, c)
+        inside, outside = hi <= r, lo >= r
+        total += _tet_volumes(a[inside], b[inside], c[inside]).sum()
+        total += r**3 / 3.0 * _solid_angles(a[outside], b[outside], c[outside]).sum()
+        cross = ~(inside | outside)
+        a, b, c, lo, hi = a[cross], b[cross], c[cross], lo[cross], hi[cross]
+        if level == levels or not len(a):
+            break
+        ab, bc, ca = 0.5 * (a + b), 0.5 * (b + c), 0.5 * (c + a)
+        a, b, c = (np.concatenate(x) for x in ((a, ab, ca, ab), (ab, b, bc, bc), (ca, bc, c, ca)))
+    if len(a):
+        w = np.clip((r - lo) / np.maximum(hi - lo, 1e-12), 0.0, 1.0)
+        total += (w * _tet_volumes(a, b, c) + (1 - w) * r**3 / 3.0 * _solid_angles(a, b, c)).sum()
+    return float(total)
+
+
+def ball_volumes_flux(v: np.ndarray, f: np.ndarray, radii_mm: np.ndarray, levels: int = 4,
+                      chunk: int = 1_000_000) -> np.ndarray:
+    """Volume (S,) of the closed oriented mesh (verts (V, 3) mm, faces (F, 3)) inside each true ball |x| < r.
+
+    Divergence theorem with F_r(x) = x / 3 for |x| < r and r^3 x / (3 |x|^3) outside: F_r is continuous,
+    div F_r is the ball's indicator, so vol(solid ^ ball) = flux of F_r through the surface. Per triangle
+    that flux is exact: its origin tetrahedron's signed volume (triangle inside the ball) or r^3 / 3 times
+    its solid angle (outside); only triangles crossing the sphere are subdivided (``_straddling_flux``).
+    """
+    radii = np.asarray(radii_mm, dtype=np.float64)
+    out = np.zeros(len(radii))
+    v = np.asarray(v, dtype=np.float64)
+    for i0 in range(0, len(f), chunk):
+        fc = np.asarray(f[i0:i0 + chunk], dtype=np.int64)
+        a, b, c = (v[fc[:, j]] for j in range(3))
+        tet, omega = _tet_volumes(a, b, c), _solid_angles(a, b, c)
+        lo, hi = _radial_bounds(a, b, c)
+        for i, r in enumerate(radii):
+            if r <= 0:
+                continue
+            inside, outside = hi <= r, lo >= r
+            cross = ~(inside | outside)
+            out[i] += tet[inside].sum() + r**3 / 3.0 * omega[outside].sum()
+            if cross.any():
+                out[i] += _straddling_flux(a[cross], b[cross], c[cross], float(r), levels)
+    return out
+
+
+def measure_shells_arrays(v: np.ndarray, f: np.ndarray, edges_mm: np.ndarray, targets: np.ndarray,
+                          skin_mm: float) -> list[Shell]:
+    """Achieved PLA fraction in each true spherical shell [edges[i], edges[i+1]] of the closed mesh."""
+    vol = ball_volumes_flux(v, f, edges_mm)
+    bvol = 4.0 / 3.0 * np.pi * np.asarray(edges_mm, dtype=np.float64) ** 3
+    return _shells(vol, bvol, edges_mm, targets, skin_mm)
+
+
+def _shells(vol: np.ndarray, bvol: np.ndarray, edges_mm: np.ndarray, targets: np.ndarray, skin_mm: float
+            ) -> list[Shell]:
     shells = []
     for i in range(len(edges_mm) - 1):
         sv = bvol[i + 1] - bvol[i]
@@ -138,28 +220,51 @@ def measure_shells(solid: m3d.Manifold, edges_mm: np.ndarray, targets: np.ndarra
     return shells
 
 
+def measure_shells(solid: m3d.Manifold, edges_mm: np.ndarray, targets: np.ndarray, skin_mm: float,
+                   segments) -> list[Shell]:
+    """Achieved PLA fraction in each shell [edges[i], edges[i+1]] of the solid, by exact booleans with
+    polyhedral balls (the reference for ``measure_shells_arrays``). targets: (S,)."""
+    vol, bvol = ball_volumes(solid, edges_mm, segments)
+    return _shells(vol, bvol, edges_mm, targets, skin_mm)
+
+
 def mesh_checks(tm) -> MeshChecks:
     """Topology of a loaded trimesh mesh: watertight, winding, bodies/cavities by signed volume, degenerate."""
+    chk = mesh_checks_arrays(np.asarray(tm.vertices), np.asarray(tm.faces))
+    return MeshChecks(chk.manifold_status, bool(tm.is_watertight), bool(tm.is_winding_consistent), chk.bodies,
+                      chk.cavities, chk.degenerate_faces)
+
+
+def mesh_checks_arrays(v: np.ndarray, f: np.ndarray, solid: m3d.Manifold | None = None) -> MeshChecks:
+    """Topology of a mesh given as arrays (V, 3) mm / (F, 3): manifold3d status, closed (every edge has
+    exactly two faces) and winding consistent (their half-edges opposite), bodies/cavities by signed volume
+    per connected component, faces with area < 1e-9 mm^2. ``export.verify_written`` proves the file holds
+    exactly these arrays, so this is the file's topology."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
-    from wi2sar.fabrication.export import manifold_from_trimesh
+    from wi2sar.fabrication.export import closed_and_oriented
 
-    status = manifold_from_trimesh(tm).status()
-    f = np.asarray(tm.faces)
-    n = len(tm.vertices)
+    f = np.asarray(f, dtype=np.int64)
+    n = len(v)
+    status = (solid if solid is not None else m3d.Manifold(m3d.Mesh(np.ascontiguousarray(v, dtype=np.float32),
+                                                                     np.ascontiguousarray(f, np.uint32)))).status()
+    closed, oriented = closed_and_oriented(f, n)
     e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]]])  # components over shared vertices (closed surfaces)
     _, vlabel = connected_components(coo_matrix((np.ones(len(e), np.int8), (e[:, 0], e[:, 1])), shape=(n, n)),
                                      directed=False)
     labels = vlabel[f[:, 0]]
     del e
-    v = tm.vertices[f]
-    sv = np.einsum("ij,ij->i", v[:, 0], np.cross(v[:, 1], v[:, 2])) / 6.0
+    sv = np.zeros(len(f))
+    area = np.zeros(len(f))
+    vv = np.asarray(v, dtype=np.float64)
+    for i0 in range(0, len(f), 1_000_000):
+        a, b, c = (vv[f[i0:i0 + 1_000_000, j]] for j in range(3))
+        sv[i0:i0 + len(a)] = _tet_volumes(a, b, c)
+        area[i0:i0 + len(a)] = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
     comp = np.bincount(labels, weights=sv)
-    area = 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
-    del v
-    return MeshChecks(str(status).split(".")[-1], bool(tm.is_watertight), bool(tm.is_winding_consistent),
-                      int((comp > 0).sum()), int((comp < 0).sum()), int((area < 1e-9).sum()))
+    return MeshChecks(str(status).split(".")[-1], closed, closed and oriented, int((comp > 0).sum()),
+                      int((comp < 0).sum()), int((area < 1e-9).sum()))
 
 
 def cut_away_png(solid: m3d.Manifold, shells: list[Shell], path: str | Path, title: str) -> str:

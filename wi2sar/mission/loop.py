@@ -1,6 +1,13 @@
 """The end-to-end mission: radio world -> frame bytes on N NICs -> runtime parser / handshake verifier / target
 registry / snapshot aggregator -> estimator -> world-frame fusion -> decisions -> vehicle over MAVLink.
 
+The flight stage flies it: exploration is ``wi2sar.flight.planner.survey_plan`` uploaded as a MAVLink mission and
+flown in AUTO (as ``wi2sar fly survey``); a proven target with a fused estimate enters a ``TargetQueue`` and
+interrupts the survey (GUIDED), ``wi2sar.flight.guidance.guidance_step`` turns the fused world-frame estimates
+into velocity setpoints and the stop decision, ``link.report_target`` tells the GCS (STATUSTEXT + marker), then
+the next queued target or the survey resumes (``set_current_item`` + AUTO). ``radio=`` swaps the simulated
+radio world for real captures (``wi2sar.mission.live``).
+
 One virtual clock (the vehicle's): every ``tick_s`` the radio world runs with the vehicle's *true* pose, the
 captures go through the same runtime code as live monitor sockets, and once per ``decide_s`` the mission
 decides from what the autopilot *reported*. Nothing in the decision path reads simulation truth; truth is

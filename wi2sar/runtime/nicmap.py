@@ -11,12 +11,12 @@ TOML (``runtime/nicmap.example.toml``)::
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import NamedTuple
 
 from wi2sar.errors import UserError
 from wi2sar.runtime.frame import mac_bytes
+from wi2sar.tomlfile import read_toml
 
 
 class Nic(NamedTuple):
@@ -82,12 +82,7 @@ def from_dict(data: dict, source: str) -> NicMap:
 
 def load_nic_map(path: str | Path) -> NicMap:
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise UserError(f"{path}: NIC map file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"{path}: invalid TOML ({exc})") from None
+    data = read_toml(path, "NIC map file")
     if "nic_map" in data and "nics" not in data:  # onboard.toml may nest it
         data = data["nic_map"]
     return from_dict(data, str(path))

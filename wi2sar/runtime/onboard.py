@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import NamedTuple
 
 from wi2sar.errors import UserError
 from wi2sar.runtime.hostapd import hw_mode
 from wi2sar.runtime.nicmap import NicMap, from_dict
+from wi2sar.tomlfile import read_toml
 
 
 class Network(NamedTuple):
@@ -36,12 +36,7 @@ class Onboard(NamedTuple):
 def load_onboard(path: str | Path) -> Onboard:
     """Parse and check an onboard TOML file (passphrases are not read here: only their file paths)."""
     path = Path(path)
-    try:
-        d = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise UserError(f"{path}: onboard config not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"{path}: invalid TOML ({exc})") from None
+    d = read_toml(path, "onboard config")
     radio = d.get("radio", {})
     ch = radio.get("channel")
     if not isinstance(ch, int):

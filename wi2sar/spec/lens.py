@@ -13,13 +13,13 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import tomllib
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from wi2sar.errors import UserError
 from wi2sar.spec.mixing import MIXING_RULES
+from wi2sar.tomlfile import read_toml
 
 C0_M_S = 299_792_458.0
 
@@ -221,11 +221,4 @@ def _check_ranges(s: LensSpec, src: str) -> None:
 
 def load_lens(path: str | Path) -> LensSpec:
     """Load and validate a lens TOML file (raises UserError naming the key on bad input)."""
-    path = Path(path)
-    if not path.is_file():
-        raise UserError(f"{path}: lens spec not found")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"{path}: not valid TOML ({exc})") from None
-    return parse_lens(data, str(path))
+    return parse_lens(read_toml(path, "lens spec"), str(path))
