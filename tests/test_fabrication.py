@@ -228,3 +228,60 @@ def test_slicer_footer_parsing():
         "; estimated printing time (normal mode) = 1d 2h 13m 45s\n"
     text, mm, cm3 = parse_gcode_footer(g)
     assert (mm, cm3) == (1491.16, 3.59) and parse_time_s(text) == 86400 + 7200 + 13 * 60 + 45
+
+
+# --- measurements on the arrays, and the written file proven equal to them ------------------------------
+def _odd_solid():
+    import manifold3d as m3d
+
+    box = m3d.Manifold.cube((14.0, 10.0, 12.0), center=True).translate((1.5, -0.7, 0.4))
+    hole = m3d.Manifold.cylinder(30.0, 2.5, 2.5, 48, center=True).rotate((30.0, 20.0, 0.0))
+    return box - hole - m3d.Manifold.sphere(3.0, 64).translate((-3.0, 1.0, 0.5))
+
+
+def test_shell_volumes_by_flux_match_exact_booleans_with_fine_spheres():
+    from wi2sar.fabrication import report
+    from wi2sar.fabrication.export import mesh_arrays
+
+    solid = _odd_solid()
+    v, f = mesh_arrays(solid)
+    radii = np.array([2.0, 4.0, 5.5, 7.0, 9.0, 20.0])
+    flux = report.ball_volumes_flux(v, f, radii)
+    ref, ball = report.ball_volumes(solid, radii, lambda r: 720)  # polyhedral balls: scale to true balls
+    ref_true = ref * (4 / 3 * np.pi * radii**3) / ball
+    assert flux[-1] == pytest.approx(solid.volume(), rel=1e-9)  # the whole part inside the largest ball
+    assert np.allclose(flux, ref_true, rtol=2e-4, atol=1e-3)
+
+
+def test_written_file_is_proven_equal_and_topology_from_arrays(tmp_path):
+    from wi2sar.fabrication import report
+    from wi2sar.fabrication.export import export_arrays, mesh_arrays, verify_written
+
+    v, f = mesh_arrays(_odd_solid())
+    for name in ("part.stl", "part.3mf"):
+        export_arrays(v, f, tmp_path / name)
+        assert verify_written(tmp_path / name, v, f)["triangles"] == len(f)
+        tm = load_mesh(tmp_path / name)  # an independent reader agrees with the array checks
+        assert report.mesh_checks(tm) == report.mesh_checks_arrays(v, f)
+    bad = v.copy()
+    bad[0, 0] += 0.01
+    with pytest.raises(RuntimeError):
+        verify_written(tmp_path / "part.stl", bad, f)
+    with pytest.raises(RuntimeError):
+        verify_written(tmp_path / "part.3mf", v, f[:, ::-1])
+    chk = report.mesh_checks_arrays(v, f[:-1])  # one face missing: open
+    assert not chk.watertight and not chk.winding_consistent
+
+
+def test_local_closedness_check_after_a_collapse_agrees_with_the_full_check():
+    from wi2sar.fabrication import export
+
+    collapse_short_edges, mesh_arrays = export.collapse_short_edges, export.mesh_arrays
+    is_closed_oriented, is_closed_oriented_near = export.is_closed_oriented, export.is_closed_oriented_near
+
+    v, f = mesh_arrays(_odd_solid())
+    for eps in (0.05, 0.3, 1.0, 2.0):
+        touched: list = []
+        v2, f2, n = collapse_short_edges(v, f, eps, touched)
+        if n:
+            assert is_closed_oriented_near(f2, len(v2), touched[0]) == is_closed_oriented(f2, len(v2))

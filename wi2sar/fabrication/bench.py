@@ -4,7 +4,7 @@ Straightforward (the notes' careful pipeline, as one would first write it): one 
 half-field on the full grid, A ^ B ^ sphere(R - s/2) + (sphere(R) - sphere(R - s)) minus the pockets,
 trimesh export. Ours: slabs, two small air booleans and a concatenation, streamed 3MF. Each variant runs
 in its own process (peak memory = its max RSS); geometry only (no post-export measurement), then our
-pipeline once more with the full verification, and a resolution sweep that says what the print needs.
+pipeline once more with the full verification (and, with --quick, a resolution sweep).
 """
 
 from __future__ import annotations
@@ -99,25 +99,33 @@ def _spawn(kind: str, lens: str, out: Path, h_mm: float, radius_m: float | None,
 
 
 def run(args) -> dict:
-    """Default lens at 1 mm: ours (3MF, STL) vs straightforward (3MF) + a verified resolution sweep."""
+    """Default lens at 1 mm: ours (3MF) vs straightforward (3MF), geometry only, then ours once more with the
+    full verification (STL, as the slow test); with --quick (R = 35 mm) also a verified resolution sweep.
+    Each finished variant is written to ``--out`` at once, so a long run leaves its results behind."""
     quick = bool(getattr(args, "quick", False))
+    out_json = getattr(args, "out", None)
     lens = str(DEFAULT_LENS)
     radius = 0.035 if quick else None
     h = 1.0
-    sweep = (1.25, 1.0)
+    res: dict = {"lens": Path(lens).stem + (" (R = 35 mm, --quick)" if quick else ""), "resolution_mm": h,
+                 "machine": {"cpus": os.cpu_count(), "load_avg_1min": os.getloadavg()[0]}}
+
+    def record(key: str, value) -> None:
+        res[key] = value
+        if out_json:
+            Path(out_json).write_text(json.dumps(res, indent=2) + "\n")
+
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
-        res = {
-            "lens": Path(lens).stem + (" (R = 35 mm, --quick)" if quick else ""), "resolution_mm": h,
-            "machine": {"cpus": os.cpu_count(), "load_avg_1min": os.getloadavg()[0]},
-            "ours_3mf": _spawn("ours", lens, d / "ours.3mf", h, radius),
-            "straightforward_3mf": _spawn("straightforward", lens, d / "base.3mf", h, radius),
-            "ours_stl": _spawn("ours", lens, d / "ours.stl", h, radius),
-        }
+        record("ours_3mf", _spawn("ours", lens, d / "ours.3mf", h, radius))
+        record("straightforward_3mf", _spawn("straightforward", lens, d / "base.3mf", h, radius))
         base = res["straightforward_3mf"]
-        res["ratios_ours_over_straightforward_3mf"] = {
+        record("ratios_ours_over_straightforward_3mf", {
             key: (res["ours_3mf"].get(key, float("nan")) / base[key] if base.get(key) else None)
-            for key in ("wall_s", "peak_rss_gb", "file_bytes", "triangles")}
-        res["sweep_verified"] = {f"{hh:g}": _spawn("ours", lens, d / f"sweep{hh}.3mf", hh, radius, measure=True)
-                                 for hh in sweep}
+            for key in ("wall_s", "peak_rss_gb", "file_bytes", "triangles")})
+        record("ours_stl_verified", _spawn("ours", lens, d / "ours.stl", h, radius, measure=True))
+        if quick:
+            record("sweep_verified", {f"{hh:g}": _spawn("ours", lens, d / f"sweep{hh}.3mf", hh, radius, measure=True)
+                                      for hh in (1.25, 1.0)})
+    res["machine"]["load_avg_1min_end"] = os.getloadavg()[0]
     return res

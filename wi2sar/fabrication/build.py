@@ -218,10 +218,11 @@ def build_lens_mesh(spec: LensSpec, out_path: str | Path, options: BuildOptions 
     t0 = time.perf_counter()
     collapsed = 0
     for eps_mm in (1e-3, 1e-4, 2e-5):  # the largest collapse that keeps every edge two-sided
-        v2, f2, n = export.collapse_short_edges(v, f, eps_mm)
+        touched: list = []
+        v2, f2, n = export.collapse_short_edges(v, f, eps_mm, touched)
         if n == 0:
             break
-        if export.is_closed_oriented(f2, len(v2)):
+        if export.is_closed_oriented_near(f2, len(v2), touched[0]):  # (v, f) is closed: check the merges
             v, f, collapsed = v2, f2, n
             break
     del v2, f2
@@ -252,7 +253,7 @@ def build_lens_mesh(spec: LensSpec, out_path: str | Path, options: BuildOptions 
         written = export.verify_written(out, v, f)  # the file is exactly (v, f): measure the arrays
         timings["verify_file"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        solid = m3d.Manifold(m3d.Mesh(np.ascontiguousarray(v, dtype=np.float32), np.ascontiguousarray(f, np.uint32)))
+        solid = m3d.Manifold(m3d.Mesh(np.require(v, np.float32, ["C", "W"]), np.require(f, np.uint32, ["C", "W"])))
         checks = report.mesh_checks_arrays(v, f, solid)
         timings["topology"] = time.perf_counter() - t0
         t0 = time.perf_counter()

@@ -126,7 +126,7 @@ def read_3mf_arrays(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     head, rest = xml.split(b"<vertices>", 1)
     vpart, rest = rest.split(b"</vertices>", 1)
     tpart = rest.split(b"<triangles>", 1)[1].split(b"</triangles>", 1)[0]
-    keep = bytes(range(256)).translate(None, b"0123456789.-e")
+    keep = bytes(range(256)).translate(None, b"0123456789.-")  # "%.5f": no exponents
     table = bytes.maketrans(keep, b" " * len(keep))
     v = np.array(vpart.translate(table).split(), dtype=np.float64).reshape(-1, 3)
     tpart = tpart.replace(b"v1=", b"").replace(b"v2=", b"").replace(b"v3=", b"")
@@ -166,9 +166,11 @@ def manifold_from_trimesh(tm) -> m3d.Manifold:
                                  np.ascontiguousarray(tm.faces, dtype=np.uint32)))
 
 
-def collapse_short_edges(v: np.ndarray, f: np.ndarray, eps_mm: float) -> tuple[np.ndarray, np.ndarray, int]:
+def collapse_short_edges(v: np.ndarray, f: np.ndarray, eps_mm: float, touched: list | None = None
+                         ) -> tuple[np.ndarray, np.ndarray, int]:
     """Merge the ends of edges shorter than eps (tiny triangles the booleans leave where a lattice edge
-    passes a sphere vertex) and drop the faces that vanish. Returns verts, faces, faces removed.
+    passes a sphere vertex) and drop the faces that vanish. Returns verts, faces, faces removed; if
+    ``touched`` is a list, appends the (V',) bool mask of the merged vertices to it.
     (manifold3d's simplify keeps them: they lie on the seam between two input meshes.)"""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
@@ -197,7 +199,9 @@ def collapse_short_edges(v: np.ndarray, f: np.ndarray, eps_mm: float) -> tuple[n
     used[f2.ravel()] = True
     if not used.all():  # a vertex left with no face: renumber
         new = np.cumsum(used) - 1
-        pos, f2 = pos[used], new[f2]
+        pos, f2, merged = pos[used], new[f2], merged[used]
+    if touched is not None:
+        touched.append(merged)
     return pos.astype(np.float32), f2.astype(np.uint32), int((~keep).sum())
 
 
@@ -219,6 +223,23 @@ def closed_and_oriented(f: np.ndarray, n_verts: int) -> tuple[bool, bool]:
     del und
     closed = bool(np.all(counts == 2))
     return closed, closed and is_closed_oriented(f, n_verts)
+
+
+def is_closed_oriented_near(f: np.ndarray, n_verts: int, changed: np.ndarray) -> bool:
+    """``is_closed_oriented`` for a mesh that was closed and oriented before the vertices flagged in
+    ``changed`` (V,) bool were merged: only half-edges at those vertices can have lost their partner, and all
+    of them lie in faces on a changed vertex, so only those faces are checked."""
+    f = np.asarray(f, dtype=np.int64)
+    ft = f[changed[f].any(axis=1)]
+    d = np.concatenate([ft[:, [0, 1]], ft[:, [1, 2]], ft[:, [2, 0]]])
+    d = d[changed[d].any(axis=1)]
+    key = d[:, 0] * n_verts + d[:, 1]
+    rev = d[:, 1] * n_verts + d[:, 0]
+    key.sort()
+    if (np.diff(key) == 0).any():
+        return False
+    pos = np.searchsorted(key, rev)
+    return bool(np.all(pos < len(key)) and np.all(key[np.minimum(pos, len(key) - 1)] == rev))
 
 
 def is_closed_oriented(f: np.ndarray, n_verts: int) -> bool:

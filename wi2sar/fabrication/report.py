@@ -151,29 +151,34 @@ def _radial_bounds(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndar
     return np.maximum(np.sqrt(np.einsum("ij,ij->i", cen, cen)) - dc, 0.0), hi
 
 
-def _straddling_flux(a: np.ndarray, b: np.ndarray, c: np.ndarray, r: float, levels: int) -> float:
-    """Flux of F_r (see ``ball_volumes_flux``) through triangles that cross the sphere |x| = r: split 4 ways
-    ``levels`` times (keeping only pieces that still cross), then each remaining piece weighted by the
-    radial fraction of it inside."""
+def _straddling_flux(a: np.ndarray, b: np.ndarray, c: np.ndarray, r: float, piece_mm: float = 0.04,
+                     max_levels: int = 16) -> float:
+    """Flux of F_r (see ``ball_volumes_flux``) through triangles that cross the sphere |x| = r: pieces that
+    still cross are split 4 ways until they are within ``piece_mm`` of their centroid, then each is weighted
+    by the radial fraction of it inside (error ~ piece^2 per unit area along the crossing curve)."""
     total = 0.0
-    for level in range(levels + 1):
+    done: list[tuple[np.ndarray, ...]] = []
+    for level in range(max_levels + 1):
         lo, hi = _radial_bounds(a, b, c)
         inside, outside = hi <= r, lo >= r
         total += _tet_volumes(a[inside], b[inside], c[inside]).sum()
         total += r**3 / 3.0 * _solid_angles(a[outside], b[outside], c[outside]).sum()
         cross = ~(inside | outside)
-        a, b, c, lo, hi = a[cross], b[cross], c[cross], lo[cross], hi[cross]
-        if level == levels or not len(a):
+        small = cross & ((hi - lo) <= 2 * piece_mm) if level < max_levels else cross
+        done.append((a[small], b[small], c[small], lo[small], hi[small]))
+        split = cross & ~small
+        a, b, c = a[split], b[split], c[split]
+        if not len(a):
             break
         ab, bc, ca = 0.5 * (a + b), 0.5 * (b + c), 0.5 * (c + a)
         a, b, c = (np.concatenate(x) for x in ((a, ab, ca, ab), (ab, b, bc, bc), (ca, bc, c, ca)))
-    if len(a):
+    for a, b, c, lo, hi in done:
         w = np.clip((r - lo) / np.maximum(hi - lo, 1e-12), 0.0, 1.0)
         total += (w * _tet_volumes(a, b, c) + (1 - w) * r**3 / 3.0 * _solid_angles(a, b, c)).sum()
     return float(total)
 
 
-def ball_volumes_flux(v: np.ndarray, f: np.ndarray, radii_mm: np.ndarray, levels: int = 4,
+def ball_volumes_flux(v: np.ndarray, f: np.ndarray, radii_mm: np.ndarray, piece_mm: float = 0.04,
                       chunk: int = 1_000_000) -> np.ndarray:
     """Volume (S,) of the closed oriented mesh (verts (V, 3) mm, faces (F, 3)) inside each true ball |x| < r.
 
@@ -197,7 +202,7 @@ def ball_volumes_flux(v: np.ndarray, f: np.ndarray, radii_mm: np.ndarray, levels
             cross = ~(inside | outside)
             out[i] += tet[inside].sum() + r**3 / 3.0 * omega[outside].sum()
             if cross.any():
-                out[i] += _straddling_flux(a[cross], b[cross], c[cross], float(r), levels)
+                out[i] += _straddling_flux(a[cross], b[cross], c[cross], float(r), piece_mm)
     return out
 
 
@@ -247,8 +252,8 @@ def mesh_checks_arrays(v: np.ndarray, f: np.ndarray, solid: m3d.Manifold | None 
 
     f = np.asarray(f, dtype=np.int64)
     n = len(v)
-    status = (solid if solid is not None else m3d.Manifold(m3d.Mesh(np.ascontiguousarray(v, dtype=np.float32),
-                                                                     np.ascontiguousarray(f, np.uint32)))).status()
+    status = (solid if solid is not None else m3d.Manifold(m3d.Mesh(np.require(v, np.float32, ["C", "W"]),
+                                                                     np.require(f, np.uint32, ["C", "W"])))).status()
     closed, oriented = closed_and_oriented(f, n)
     e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]]])  # components over shared vertices (closed surfaces)
     _, vlabel = connected_components(coo_matrix((np.ones(len(e), np.int8), (e[:, 0], e[:, 1])), shape=(n, n)),

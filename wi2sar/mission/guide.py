@@ -16,6 +16,9 @@ import numpy as np
 from wi2sar.flight.guidance import Estimate, GuidanceParams, VehicleState
 
 MIN_QUALITY = 0.85  # fused posterior's mean resultant length needed to act on an estimate
+# an idle phone sends ~1.5 MPDUs/s and many are lost under canopy: hover longer before giving up than the
+# flight defaults (4 s / 45 s), so a quiet spell does not send the drone back to the survey
+HOLD_AFTER_S, LOST_AFTER_S = 8.0, 60.0
 
 
 def survey(sc, spacing_m: float):
@@ -37,7 +40,8 @@ def guidance_params(sc) -> GuidanceParams:
     q = sc.search
     return GuidanceParams(cruise_speed_ms=q.guided_speed_ms, stop_depression_deg=q.stop_elevation_deg,
                           stop_count=q.stop_count, final_alt_m=q.final_alt_m, min_quality=MIN_QUALITY,
-                          max_alt_m=max(120.0, sc.drone.alt_m + 1.0))
+                          max_alt_m=max(120.0, sc.drone.alt_m + 1.0), hold_after_s=HOLD_AFTER_S,
+                          lost_after_s=LOST_AFTER_S)
 
 
 def estimate(est) -> Estimate:

@@ -16,6 +16,7 @@ with its own steps, so the index step at its inner radius is exact.
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -41,8 +42,12 @@ def n_max_for(radius_m: float, freq_hz: float, probe_factor: float = 1.02) -> in
     return int(x + 4.05 * x ** (1 / 3) + 10)
 
 
+@partial(jax.custom_jvp, nondiff_argnums=(1, 2))
 def log_derivative(z, n_max: int, extra: int = 25):
-    """D_n(z) = psi_n'(z)/psi_n(z) for n = 1..n_max by stable downward recurrence. z: (...,) -> (..., n_max)."""
+    """D_n(z) = psi_n'(z)/psi_n(z) for n = 1..n_max by stable downward recurrence. z: (...,) -> (..., n_max).
+
+    Derivative in closed form (Riccati equation D' = n(n+1)/z^2 - 1 - D^2), not through the recurrence.
+    """
     z = jnp.asarray(z)
     ns = jnp.arange(n_max + extra, 0, -1)
 
@@ -55,8 +60,22 @@ def log_derivative(z, n_max: int, extra: int = 25):
     return jnp.moveaxis(ds[:n_max], 0, -1)
 
 
+@log_derivative.defjvp
+def _log_derivative_jvp(n_max, extra, primals, tangents):
+    (z,), (dz,) = primals, tangents
+    z = jnp.asarray(z)
+    d = log_derivative(z, n_max, extra)
+    ns = jnp.arange(1, n_max + 1)
+    ell = (ns * (ns + 1)).astype(d.real.dtype)
+    return d, (ell / z[..., None] ** 2 - 1.0 - d * d) * jnp.asarray(dz, d.dtype)[..., None]
+
+
+@partial(jax.custom_jvp, nondiff_argnums=(1,))
 def riccati_bessel(x, n_max: int):
-    """psi_n, psi_n', xi_n, xi_n' (n = 1..n_max) at a real scalar x > 0, each (n_max,) (xi complex)."""
+    """psi_n, psi_n', xi_n, xi_n' (n = 1..n_max) at a real scalar x > 0, each (n_max,) (xi complex).
+
+    Derivative in closed form (f'' = (n(n+1)/x^2 - 1) f for f = psi_n, xi_n), not through the recurrences.
+    """
     d = log_derivative(x, n_max)
     ns = jnp.arange(1, n_max + 1)
 
@@ -84,8 +103,56 @@ def riccati_bessel(x, n_max: int):
     return psi, dpsi, xi, dxi
 
 
+@riccati_bessel.defjvp
+def _riccati_bessel_jvp(n_max, primals, tangents):
+    (x,), (dx,) = primals, tangents
+    psi, dpsi, xi, dxi = out = riccati_bessel(x, n_max)
+    ns = jnp.arange(1, n_max + 1)
+    q = (ns * (ns + 1)).astype(psi.dtype) / x**2 - 1.0
+    return out, (dpsi * dx, q * psi * dx, dxi * dx, q * xi * dx)
+
+
+def _rk4_propagators(a1, c1, a2, c2, a4, c4, h):
+    """RK4 step matrices P (y_{k+1} = P y_k) of the linear system y' = [[0, a], [c, 0]] y, sampled at x, x + h/2
+    (twice) and x + h. Inputs broadcastable (...,); returns the four entries (p00, p01, p10, p11)."""
+
+    def apply(a, c, m, s):  # [[0, a], [c, 0]] (I + s m), m = (m00, m01, m10, m11)
+        return a * s * m[2], a * (1.0 + s * m[3]), c * (1.0 + s * m[0]), c * s * m[1]
+
+    zero = jnp.zeros_like(a1)
+    k1 = (zero, a1, c1, zero)
+    k2 = apply(a2, c2, k1, h / 2)
+    k3 = apply(a2, c2, k2, h / 2)
+    k4 = apply(a4, c4, k3, h)
+    s = [h / 6 * (e1 + 2 * e2 + 2 * e3 + e4) for e1, e2, e3, e4 in zip(k1, k2, k3, k4, strict=True)]
+    return 1.0 + s[0], s[1], s[2], 1.0 + s[3]
+
+
+def _ordered_product(m):
+    """P_{K-1} ... P_1 P_0 of 2x2 matrices along the last axis (four (..., K) entries), by pairwise tree
+    reduction (log2 K vectorised levels instead of K sequential steps). Each level is rescaled by a
+    constant (stop_gradient): only ratios of the product's entries are used."""
+    k = m[0].shape[-1]
+    size = 1 << max(k - 1, 0).bit_length()
+    if size > k:
+        pad = [(0, 0)] * (m[0].ndim - 1) + [(0, size - k)]
+        m = tuple(jnp.pad(e, pad, constant_values=v) for e, v in zip(m, (1.0, 0.0, 0.0, 1.0), strict=True))
+    while m[0].shape[-1] > 1:
+        lo = tuple(e[..., 0::2] for e in m)  # earlier
+        hi = tuple(e[..., 1::2] for e in m)  # later: hi @ lo
+        m = (hi[0] * lo[0] + hi[1] * lo[2], hi[0] * lo[1] + hi[1] * lo[3],
+             hi[2] * lo[0] + hi[3] * lo[2], hi[2] * lo[1] + hi[3] * lo[3])
+        scale = jax.lax.stop_gradient(jnp.max(jnp.stack([jnp.abs(e) for e in m]), axis=0))
+        m = tuple(e / scale for e in m)
+    return tuple(e[..., 0] for e in m)
+
+
 def mie_coefficients(p: OpticsParams, n_max: int, n_core: int = 240, n_skin: int = 8) -> MieCoefficients:
-    """Mie coefficients of the graded sphere ``p`` (profile, skin, loss) at p.freq_hz, n = 1..n_max."""
+    """Mie coefficients of the graded sphere ``p`` (profile, skin, loss) at p.freq_hz, n = 1..n_max.
+
+    The radial equations are linear, so each fixed RK4 step is a 2x2 matrix: all steps of all orders are
+    built at once and multiplied in a tree (same arithmetic as stepping, no sequential loop to differentiate).
+    """
     k0 = 2 * jnp.pi * p.freq_hz / C0_M_S
     x_r = k0 * p.radius_m
     x_c = k0 * (p.radius_m - p.skin_m)
@@ -104,38 +171,31 @@ def mie_coefficients(p: OpticsParams, n_max: int, n_core: int = 240, n_skin: int
     m_s = jnp.sqrt(eps_at(x_s))
     d_s = jnp.diagonal(log_derivative(m_s * x_s, n_max), axis1=-2, axis2=-1)
     one = jnp.ones_like(d_s)
-    init = jnp.stack([jnp.stack([one, m_s * d_s], -1),  # TE: w/u = m D_n(m x)
-                      jnp.stack([one, d_s / m_s], -1)])  # TM: w/u = D_n(m x)/m      -> (2, n_max, 2)
+    init_w = jnp.stack([m_s * d_s, d_s / m_s])  # (2, n_max) w/u at x_s: TE m D_n(m x), TM D_n(m x)/m
 
-    def deriv(x, y, eps):
-        u, w = y[..., 0], y[..., 1]
-        te = jnp.stack([w[0], (ell / x**2 - eps) * u[0]], -1)
-        tm = jnp.stack([eps * w[1], (ell / (eps * x**2) - 1.0) * u[1]], -1)
-        return jnp.stack([te, tm])
+    def coeffs(x, eps):  # (2, ...) a, c of [[0, a], [c, 0]] for TE, TM
+        l_x2 = ell[:, None] / x**2
+        return jnp.stack([jnp.ones_like(eps), eps]), jnp.stack([l_x2 - eps, l_x2 / eps - 1.0])
 
-    def rk4(y, x, dx, eps_fn):
-        k1 = deriv(x, y, eps_fn(x))
-        k2 = deriv(x + dx / 2, y + dx / 2 * k1, eps_fn(x + dx / 2))
-        k3 = deriv(x + dx / 2, y + dx / 2 * k2, eps_fn(x + dx / 2))
-        k4 = deriv(x + dx, y + dx * k3, eps_fn(x + dx))
-        y = y + dx / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        return y / jnp.max(jnp.abs(y), axis=-1, keepdims=True)
+    def propagators(x, dx, eps_fn):  # x: (n_max, K) -> four (2, n_max, K)
+        a1, c1 = coeffs(x, eps_fn(x))
+        a2, c2 = coeffs(x + dx / 2, eps_fn(x + dx / 2))
+        a4, c4 = coeffs(x + dx, eps_fn(x + dx))
+        return _rk4_propagators(a1, c1, a2, c2, a4, c4, dx)
 
-    def core_step(y, k):
-        x = jnp.maximum(k * h, x_s)  # (n_max,); clamped so masked orders stay finite
-        stepped = rk4(y, x, h, eps_at)
-        keep_init = (k + 1 <= k_s)[None, :, None]
-        return jnp.where(keep_init, init, stepped), None
-
-    y, _ = jax.lax.scan(core_step, init, jnp.arange(n_core))
+    ks = jnp.arange(n_core)
+    x_core = jnp.maximum(ks[None, :] * h, x_s[:, None])  # (n_max, n_core); clamped so masked steps stay finite
+    p_core = propagators(x_core, h, eps_at)
+    active = (ks[None, :] + 1 > k_s[:, None])[None]  # step k applies once the order has started
+    p_core = tuple(jnp.where(active, e, v) for e, v in zip(p_core, (1.0, 0.0, 0.0, 1.0), strict=True))
     hs = (x_r - x_c) / n_skin
     es = eps_skin(p)
-
-    def skin_step(y, j):
-        return rk4(y, x_c + j * hs, hs, lambda xx: es), None
-
-    y, _ = jax.lax.scan(skin_step, y, jnp.arange(n_skin))
-    dd = y[..., 1] / y[..., 0]  # (2, n_max): TE, TM
+    x_skin = jnp.broadcast_to(x_c + jnp.arange(n_skin) * hs, (n_max, n_skin))
+    p_skin = propagators(x_skin, hs, lambda xx: jnp.full(xx.shape, es))
+    total = _ordered_product(tuple(jnp.concatenate([c, s], -1) for c, s in zip(p_core, p_skin, strict=True)))
+    u = total[0] * one + total[1] * init_w
+    w = total[2] * one + total[3] * init_w
+    dd = w / u  # (2, n_max): TE, TM
     psi, dpsi, xi, dxi = riccati_bessel(x_r, n_max)
     coef = (dd * psi - dpsi) / (dd * xi - dxi)
     return MieCoefficients(a=coef[1], b=coef[0], k0=k0)
@@ -178,9 +238,21 @@ def total_field(coef: MieCoefficients, r_m, unit_dirs):
     en = jnp.asarray(i_pow_n, dtype=xi.dtype)
     en = en * (2 * ns + 1) / (ns * (ns + 1))
     a, b = coef.a, coef.b
-    e_th = cos_p * jnp.sum(en * (1j * a * tau_n * dxi / rho - b * pi_n * xi / rho), -1)
-    e_ph = sin_p * jnp.sum(en * (-1j * a * pi_n * dxi / rho + b * tau_n * xi / rho), -1)
-    e_r = cos_p * sin_t * jnp.sum(en * 1j * a * ns * (ns + 1) * pi_n * xi / rho**2, -1)
+    # the angular sums as real matrix products: (..., n_max) @ (n_max, k), coefficients as (re, im) columns,
+    # so the angular functions are built once and a tangent of (a, b) costs one small product
+    ca = 1j * en * a * dxi / rho
+    cb = en * b * xi / rho
+    cr = 1j * en * a * ns * (ns + 1) * xi / rho**2
+    cols = jnp.stack([c for v in (ca, cb, cr) for c in (v.real, v.imag)], -1)  # (n_max, 6)
+    s_pi = pi_n @ cols
+    s_tau = tau_n @ cols[:, :4]
+
+    def cplx(s, i):
+        return jax.lax.complex(s[..., 2 * i], s[..., 2 * i + 1])
+
+    e_th = cos_p * (cplx(s_tau, 0) - cplx(s_pi, 1))
+    e_ph = sin_p * (-cplx(s_pi, 0) + cplx(s_tau, 1))
+    e_r = cos_p * sin_t * cplx(s_pi, 2)
     er_v = jnp.stack([sin_t * cos_p, sin_t * sin_p, cos_t], -1)
     et_v = jnp.stack([cos_t * cos_p, cos_t * sin_p, -sin_t], -1)
     ep_v = jnp.stack([-sin_p, cos_p, jnp.zeros_like(sin_p)], -1)

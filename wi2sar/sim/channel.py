@@ -170,8 +170,9 @@ def rician_db(rng: np.random.Generator, k_db: float, shape) -> np.ndarray:
     """Per-antenna small-scale fading power (dB, mean power 1) with Rician K factor ``k_db``."""
     k = 10 ** (k_db / 10)
     los = np.sqrt(k / (k + 1))
-    scat = np.sqrt(1 / (2 * (k + 1))) * (rng.standard_normal(shape) + 1j * rng.standard_normal(shape))
-    return 10 * np.log10(np.maximum(np.abs(los + scat) ** 2, 1e-6))
+    sig = np.sqrt(1 / (2 * (k + 1)))
+    re, im = rng.standard_normal(shape), rng.standard_normal(shape)  # same draws as a complex Gaussian, no complex math
+    return 10 * np.log10(np.maximum((los + sig * re) ** 2 + (sig * im) ** 2, 1e-6))
 
 
 def quantize_dbm(rss_dbm, noise_floor_dbm: float, quant_db: float = 1.0) -> np.ndarray:

@@ -180,9 +180,12 @@ class Station:
                 self._send(radio, t_s + 0.003 * k, make)
 
 
+PAYLOAD_SIZES = (60, 90, 120, 200, 400)
+
+
 def _payload(rng: np.random.Generator) -> bytes:
     """An encrypted-looking (CCMP-sized) MSDU: LLC/SNAP IPv4 + random bytes of a typical idle size."""
-    n = int(rng.choice([60, 90, 120, 200, 400]))
+    n = PAYLOAD_SIZES[int(rng.integers(len(PAYLOAD_SIZES)))]  # = rng.choice(PAYLOAD_SIZES), same stream, 6x faster
     return F.LLC_IPV4 + struct.pack(">H", n) + rng.bytes(n)
 
 

@@ -133,9 +133,9 @@ class RadioWorld:
     def uplink(self, st: Station, t_s: float, mpdu: bytes, ack: bool = True) -> bool:
         """Transmit one MPDU from ``st``: every NIC may capture it; returns whether the serving AP decoded it."""
         self.counters["tx"] += 1
-        rss = self.antenna_rss_dbm(st).tolist()
         r = self.sc.radio
         sens, width, floor, quant = r.sensitivity_dbm, self.params.per_width_db, r.noise_floor_dbm, r.quant_db
+        rss = self.antenna_rss_dbm(st).tolist()
         served = False
         serving = st.bssid if st.state == "connected" else None
         draws = self.rng.random(3 * len(self.groups)).tolist()
