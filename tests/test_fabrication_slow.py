@@ -1,4 +1,4 @@
-"""Slow fabrication checks: the full default lens, and PrusaSlicer slicing a printed lens (-m slow)."""
+"""Slow fabrication checks: the full default lens, and PrusaSlicer slicing its STL (-m slow)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,6 @@ from pathlib import Path
 import pytest
 
 from wi2sar.fabrication import build_lens_mesh
-from wi2sar.fabrication.export import load_mesh
 from wi2sar.spec import load_lens
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -28,12 +27,12 @@ def test_default_lens_is_a_closed_manifold_with_shells_on_target(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.skipif(shutil.which("prusa-slicer") is None, reason="prusa-slicer not installed")
-def test_prusaslicer_slices_the_stl_and_the_report_shows_it(tmp_path):
-    spec = load_lens(ROOT / "lenses/wifi-5g-15cm.toml").with_overrides(radius_m=0.020)
-    rep = build_lens_mesh(spec, tmp_path / "lens.stl", slice=True, progress=False)
+def test_prusaslicer_slices_the_default_lens_stl_and_the_report_shows_it(tmp_path):
+    spec = load_lens(ROOT / "lenses/wifi-5g-15cm.toml")
+    rep = build_lens_mesh(spec, tmp_path / "lens.stl", slice=True, picture=False, progress=False)
     s = rep.slicer
-    assert s is not None and s["print_time_s"] > 60 and s["filament_mm"] > 0
+    assert s is not None and s["print_time_s"] > 3600 and s["filament_mm"] > 0
     # the slicer's filament volume is close to the mesh volume (solid walls, 100 % fill)
     assert 0.7 * rep.volume_cm3 < s["filament_cm3"] < 1.3 * rep.volume_cm3
     assert "PrusaSlicer: print time" in Path(str(tmp_path / "lens.stl") + ".report.md").read_text()
-    assert load_mesh(tmp_path / "lens.stl").is_watertight
+    assert rep.checks.watertight and rep.checks.manifold_status == "NoError"

@@ -174,10 +174,11 @@ def test_mission_flies_the_flight_stage_survey_and_guidance(mission):
     assert start["guide"]["stop_count"] == 3 and start["guide"]["stop_depression_deg"] == 78.0
 
 
-def test_live_radio_without_radios_says_so_and_exits(tmp_path):
+def test_live_radio_without_radios_says_so_and_exits(tmp_path, root):
     cfg = tmp_path / "onboard.toml"
     cfg.write_text('[radio]\nchannel = 6\n[[networks]]\nssid = "X"\npassphrase_file = "/nonexistent"\n'
-                   '[nic_map.nics.TRa]\nap_interface = "wi2sartest0"\n')
+                   '[nic_map.nics.TRa]\nap_interface = "wi2sartest0"\n'
+                   f'[lens]\nlayout = "{root / "lenses/layouts/paper-2024.json"}"\n')
     p = subprocess.run([sys.executable, "-m", "wi2sar", "mission", "--radio", "live", "--config", str(cfg),
                         "--dry-run"], capture_output=True, text=True, timeout=120)
     assert p.returncode == 3

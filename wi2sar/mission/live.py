@@ -13,36 +13,21 @@ from __future__ import annotations
 import os
 import shlex
 import time
-import tomllib
 from pathlib import Path
 from typing import NamedTuple
 
 from wi2sar.errors import UserError
+from wi2sar.tomlfile import read_toml
 
 NO_RADIOS_EXIT = 3
 
 
 def load_onboard(path: str | Path) -> dict:
-    path = Path(path)
-    if not path.is_file():
-        raise UserError(f"--config {path}: onboard config not found (example: runtime/onboard.toml)")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"{path}: not valid TOML ({exc})") from None
-    nics = data.get("nic_map", {}).get("nics", {})
-    if not isinstance(nics, dict) or not nics:
-        raise UserError(f"{path}: [nic_map.nics.<id>] tables with ap_interface/monitor_interface are required")
-    for nid, n in nics.items():
-        if not isinstance(n, dict) or not isinstance(n.get("ap_interface"), str):
-            raise UserError(f"{path}: [nic_map.nics.{nid}] ap_interface: expected an interface name")
-    nets = data.get("networks", [])
-    if not isinstance(nets, list) or not nets or not all(isinstance(x, dict) and "ssid" in x for x in nets):
-        raise UserError(f"{path}: [[networks]] with ssid and passphrase_file: at least one is required")
-    ch = data.get("radio", {}).get("channel")
-    if not isinstance(ch, int):
-        raise UserError(f"{path}: [radio] channel: expected a Wi-Fi channel number")
-    return data
+    """The onboard config as a dict, after the runtime's own validation (one-line errors naming the key)."""
+    from wi2sar.runtime.onboard import load_onboard as validate
+
+    validate(path)
+    return read_toml(path, "onboard config")
 
 
 def radios_present(interfaces: list[str], sys_net: Path = Path("/sys/class/net")) -> dict[str, bool]:

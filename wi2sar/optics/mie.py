@@ -129,22 +129,21 @@ def _rk4_propagators(a1, c1, a2, c2, a4, c4, h):
 
 
 def _ordered_product(m):
-    """P_{K-1} ... P_1 P_0 of 2x2 matrices along the last axis (four (..., K) entries), by pairwise tree
-    reduction (log2 K vectorised levels instead of K sequential steps). Each level is rescaled by a
-    constant (stop_gradient): only ratios of the product's entries are used."""
-    k = m[0].shape[-1]
+    """P_{K-1} ... P_1 P_0 of 2x2 matrices m (K, 2, 2, B), by pairwise tree reduction (log2 K vectorised
+    levels instead of K sequential steps) -> (2, 2, B). Each level is rescaled by a constant per matrix
+    (stop_gradient): only ratios of the product's entries are used."""
+    k = m.shape[0]
     size = 1 << max(k - 1, 0).bit_length()
     if size > k:
-        pad = [(0, 0)] * (m[0].ndim - 1) + [(0, size - k)]
-        m = tuple(jnp.pad(e, pad, constant_values=v) for e, v in zip(m, (1.0, 0.0, 0.0, 1.0), strict=True))
-    while m[0].shape[-1] > 1:
-        lo = tuple(e[..., 0::2] for e in m)  # earlier
-        hi = tuple(e[..., 1::2] for e in m)  # later: hi @ lo
-        m = (hi[0] * lo[0] + hi[1] * lo[2], hi[0] * lo[1] + hi[1] * lo[3],
-             hi[2] * lo[0] + hi[3] * lo[2], hi[2] * lo[1] + hi[3] * lo[3])
-        scale = jax.lax.stop_gradient(jnp.max(jnp.stack([jnp.abs(e) for e in m]), axis=0))
-        m = tuple(e / scale for e in m)
-    return tuple(e[..., 0] for e in m)
+        eye = jnp.broadcast_to(jnp.eye(2, dtype=m.dtype)[:, :, None], (size - k, *m.shape[1:]))
+        m = jnp.concatenate([m, eye])
+    while m.shape[0] > 1:
+        pairs = m.reshape(m.shape[0] // 2, 2, *m.shape[1:])
+        lo, hi = pairs[:, 0], pairs[:, 1]  # earlier, later: hi @ lo
+        m = hi[:, :, 0:1] * lo[:, None, 0] + hi[:, :, 1:2] * lo[:, None, 1]
+        scale = jnp.max(jnp.abs(m.real) + jnp.abs(m.imag), axis=(1, 2), keepdims=True)
+        m = m / jax.lax.stop_gradient(scale)
+    return m[0]
 
 
 def mie_coefficients(p: OpticsParams, n_max: int, n_core: int = 240, n_skin: int = 8) -> MieCoefficients:
@@ -173,28 +172,30 @@ def mie_coefficients(p: OpticsParams, n_max: int, n_core: int = 240, n_skin: int
     one = jnp.ones_like(d_s)
     init_w = jnp.stack([m_s * d_s, d_s / m_s])  # (2, n_max) w/u at x_s: TE m D_n(m x), TM D_n(m x)/m
 
-    def coeffs(x, eps):  # (2, ...) a, c of [[0, a], [c, 0]] for TE, TM
-        l_x2 = ell[:, None] / x**2
-        return jnp.stack([jnp.ones_like(eps), eps]), jnp.stack([l_x2 - eps, l_x2 / eps - 1.0])
+    def coeffs(x, eps):  # (K, 2, n_max) a, c of [[0, a], [c, 0]] for TE, TM
+        l_x2 = ell / x**2
+        return jnp.stack([jnp.ones_like(eps), eps], 1), jnp.stack([l_x2 - eps, l_x2 / eps - 1.0], 1)
 
-    def propagators(x, dx, eps_fn):  # x: (n_max, K) -> four (2, n_max, K)
+    def propagators(x, dx, eps_fn):  # x: (K, n_max) -> (K, 2, 2, 2, n_max): row, column, TE/TM, order
         a1, c1 = coeffs(x, eps_fn(x))
         a2, c2 = coeffs(x + dx / 2, eps_fn(x + dx / 2))
         a4, c4 = coeffs(x + dx, eps_fn(x + dx))
-        return _rk4_propagators(a1, c1, a2, c2, a4, c4, dx)
+        p00, p01, p10, p11 = _rk4_propagators(a1, c1, a2, c2, a4, c4, dx)
+        return jnp.stack([jnp.stack([p00, p01], 1), jnp.stack([p10, p11], 1)], 1)
 
     ks = jnp.arange(n_core)
-    x_core = jnp.maximum(ks[None, :] * h, x_s[:, None])  # (n_max, n_core); clamped so masked steps stay finite
+    x_core = jnp.maximum(ks[:, None] * h, x_s[None, :])  # (n_core, n_max); clamped so masked steps stay finite
     p_core = propagators(x_core, h, eps_at)
-    active = (ks[None, :] + 1 > k_s[:, None])[None]  # step k applies once the order has started
-    p_core = tuple(jnp.where(active, e, v) for e, v in zip(p_core, (1.0, 0.0, 0.0, 1.0), strict=True))
+    active = (ks[:, None] + 1 > k_s[None, :])[:, None, None, None]  # step k applies once the order has started
+    p_core = jnp.where(active, p_core, jnp.eye(2, dtype=p_core.dtype)[:, :, None, None])
     hs = (x_r - x_c) / n_skin
     es = eps_skin(p)
-    x_skin = jnp.broadcast_to(x_c + jnp.arange(n_skin) * hs, (n_max, n_skin))
+    x_skin = jnp.broadcast_to((x_c + jnp.arange(n_skin) * hs)[:, None], (n_skin, n_max))
     p_skin = propagators(x_skin, hs, lambda xx: jnp.full(xx.shape, es))
-    total = _ordered_product(tuple(jnp.concatenate([c, s], -1) for c, s in zip(p_core, p_skin, strict=True)))
-    u = total[0] * one + total[1] * init_w
-    w = total[2] * one + total[3] * init_w
+    steps = jnp.concatenate([p_core, p_skin])  # (n_core + n_skin, 2, 2, 2, n_max): row, column, TE/TM, order
+    total = _ordered_product(steps.reshape(*steps.shape[:3], 2 * n_max)).reshape(2, 2, 2, n_max)
+    u = total[0, 0] * one + total[0, 1] * init_w
+    w = total[1, 0] * one + total[1, 1] * init_w
     dd = w / u  # (2, n_max): TE, TM
     psi, dpsi, xi, dxi = riccati_bessel(x_r, n_max)
     coef = (dd * psi - dpsi) / (dd * xi - dxi)

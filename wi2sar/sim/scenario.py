@@ -14,12 +14,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, get_type_hints
 
 from wi2sar.errors import UserError
+from wi2sar.tomlfile import read_toml
 
 POWER_MODES = ("active", "idle", "power-saving")
 PLACEMENTS = ("held", "pocket", "bag", "ground")
@@ -322,13 +322,7 @@ def _is_mac(s: str) -> bool:
 
 def load_scenario(path: str | Path) -> Scenario:
     """Load and validate a scenario TOML file (raises UserError naming the key on bad input)."""
-    path = Path(path)
-    if not path.is_file():
-        raise UserError(f"{path}: scenario file not found")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"{path}: not valid TOML ({exc})") from None
+    data = read_toml(path, "scenario file")
     return parse_scenario(data, str(path))
 
 
