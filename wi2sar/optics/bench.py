@@ -35,7 +35,7 @@ def run(args) -> dict:
     from wi2sar.spec import load_lens
 
     quick = bool(getattr(args, "quick", False))
-    repeats = 3 if quick else 7
+    repeats = 5 if quick else 25  # best-of: the pattern takes milliseconds, the machine is shared
     spec = load_lens(Path(__file__).resolve().parents[2] / "lenses" / "wifi-5g-15cm.toml")
     p = as_arrays(params_from_spec(spec, "spec"))
     theta = jnp.deg2rad(jnp.arange(0.0, 181.0))
@@ -60,7 +60,7 @@ def run(args) -> dict:
         jac(x0).block_until_ready()
         t_jac, _ = _best(lambda f=jac, x=x0: f(x).block_until_ready(), repeats)
         jax.block_until_ready(rev(p))
-        t_rev, _ = _best(lambda f=rev: jax.block_until_ready(f(p)), max(2, repeats // 2))
+        t_rev, _ = _best(lambda f=rev: jax.block_until_ready(f(p)), repeats)
         out[probe] = {"compile_s": round(compile_s, 3), "pattern_s": round(t_pat, 4),
                       "pattern_median_s": round(t_pat_med, 4),
                       "grad_profile_fwd_s": round(t_jac, 4), "grad_profile_fwd_ratio": round(t_jac / t_pat, 2),

@@ -2,7 +2,9 @@
 
 Hand-written because no JAX library solves graded spheres; treams (tests only) is the independent check.
 Instead of a staircase of shells, the Debye potentials' radial equations are integrated through the
-continuous profile with fixed RK4 steps in x = k0 r (state renormalised every step, since only w/u matters):
+continuous profile with fixed RK4 steps in x = k0 r. The equations are linear, so each step is a 2x2 matrix:
+all steps of all orders are built at once and multiplied in a log-depth tree (renormalised per level, since
+only w/u matters) -- no sequential loop, so forward and reverse derivatives stay cheap:
 
     TE (magnetic, b_n):  u' = w,        w' = (n(n+1)/x^2 - eps) u         (u, w continuous at steps)
     TM (electric, a_n):  u' = eps w,    w' = (n(n+1)/(eps x^2) - 1) u     (u, w = u'/eps continuous)
@@ -11,7 +13,9 @@ Each order starts inside its evanescent core (x_s ~ 0.6 of the turning point) fr
 solution psi_n(m x); the outward-growing regular solution dominates, so start errors decay. At the surface
 D = w/u gives c_n = (D psi_n - psi_n') / (D xi_n - xi_n') (Bohren & Huffman conventions, exp(-i w t),
 xi_n = x h_n^(1)(x)); a_n from TM, b_n from TE. The optional solid skin is a homogeneous shell integrated
-with its own steps, so the index step at its inner radius is exact.
+with its own steps, so the index step at its inner radius is exact. The Bessel-function recurrences carry
+closed-form derivatives (custom_jvp), and the field sums are real matrix products over the orders, so a
+tangent of (a_n, b_n) reuses the angular functions.
 """
 
 from __future__ import annotations
