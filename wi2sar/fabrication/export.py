@@ -232,20 +232,17 @@ def is_closed_oriented_near(f: np.ndarray, n_verts: int, changed: np.ndarray) ->
     f = np.asarray(f, dtype=np.int64)
     ft = f[changed[f].any(axis=1)]
     d = np.concatenate([ft[:, [0, 1]], ft[:, [1, 2]], ft[:, [2, 0]]])
-    d = d[changed[d].any(axis=1)]
-    key = d[:, 0] * n_verts + d[:, 1]
-    rev = d[:, 1] * n_verts + d[:, 0]
-    key.sort()
-    if (np.diff(key) == 0).any():
-        return False
-    pos = np.searchsorted(key, rev)
-    return bool(np.all(pos < len(key)) and np.all(key[np.minimum(pos, len(key) - 1)] == rev))
+    return _half_edges_paired(d[changed[d].any(axis=1)], n_verts)
 
 
 def is_closed_oriented(f: np.ndarray, n_verts: int) -> bool:
     """Every edge shared by exactly two faces, in opposite directions (closed, consistently wound)."""
     f = f.astype(np.int64)
-    d = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    return _half_edges_paired(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), n_verts)
+
+
+def _half_edges_paired(d: np.ndarray, n_verts: int) -> bool:
+    """Half-edges d (E, 2): each unique and matched by its reverse."""
     key = d[:, 0] * n_verts + d[:, 1]
     rev = d[:, 1] * n_verts + d[:, 0]
     key.sort()
