@@ -22,19 +22,13 @@ def decode(data: bytes, linktype: int) -> Frame:
     try:
         if linktype == pcap.LINKTYPE_IEEE802_11:
             return parse_mpdu(data, 0, len(data))
-        if linktype == pcap.LINKTYPE_PRISM:
+        if linktype in (pcap.LINKTYPE_PRISM, pcap.LINKTYPE_AVS):
+            name, fmt = ("prism", "<I") if linktype == pcap.LINKTYPE_PRISM else ("AVS", ">I")
             if len(data) < 8:
-                raise MalformedFrame("prism header truncated")
-            hl = struct.unpack_from("<I", data, 4)[0]
+                raise MalformedFrame(f"{name} header truncated")
+            hl = struct.unpack_from(fmt, data, 4)[0]
             if hl > len(data) or hl < 8:
-                raise MalformedFrame(f"prism header length {hl} out of range")
-            return parse_mpdu(data, hl, len(data))
-        if linktype == pcap.LINKTYPE_AVS:
-            if len(data) < 8:
-                raise MalformedFrame("AVS header truncated")
-            hl = struct.unpack_from(">I", data, 4)[0]
-            if hl > len(data) or hl < 8:
-                raise MalformedFrame(f"AVS header length {hl} out of range")
+                raise MalformedFrame(f"{name} header length {hl} out of range")
             return parse_mpdu(data, hl, len(data))
         if linktype == pcap.LINKTYPE_LINUX_SLL:
             if len(data) < 16:
