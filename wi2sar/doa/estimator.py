@@ -14,7 +14,10 @@ continuous template lookup (a pattern search: 3 x 3 tangent-plane patches around
 halving each level, a quadratic-interpolation step at the last), so the answer is sub-grid. Scores are
 pluggable: any ``score(gains (G, N), y (N,), mask (N,)) -> (G,)``, higher is better (e.g. the likelihood
 of :mod:`wi2sar.doa.likelihood`), used for the grid and the refinement alike.
-Batched over any leading shape (targets, snapshots, ...) in one jitted call.
+Batched over any leading shape (targets, snapshots, ...) in one jitted call. One snapshot (N,), the flight
+loop's call, with the correlation on an axisymmetric template, runs the same search written for few fused XLA
+kernels (:func:`_single_fast`); onboard, also run JAX's CPU dispatch inline
+(:func:`wi2sar.doa.finder.low_latency_dispatch`).
 """
 
 from __future__ import annotations
@@ -295,13 +298,201 @@ def _refine_stage(table: GridTable, y: jax.Array, mask: jax.Array, u: jax.Array,
     return Estimate(u, az, el, jnp.where(ok, peak, nan), jnp.where(ok, peak - second, nan), n)
 
 
-def _single_core(table, y, mask, score, levels, lobe_deg, cone_deg=None):
+def _single_core(table, y, mask, score, levels, lobe_deg, cone_deg=None, margin=True):
+    """One snapshot (N,): the fused path where it applies (:func:`_fast_ok`), else the general one."""
+    if _fast_ok(table, score):
+        return _single_fast(table, y, mask, levels, lobe_deg, cone_deg, margin)
+    return _single_general(table, y, mask, score, levels, lobe_deg, cone_deg)
+
+
+def _single_general(table, y, mask, score, levels, lobe_deg, cone_deg=None):
+    """One snapshot through the batched stages (a block of one): any score, any template."""
     y = y.astype(table.gains.dtype)
     u, peak, second = _grid_stage(table, y[None], mask[None], score, lobe_deg, cone_deg)
     return _refine_stage(table, y, mask, u[0], peak[0], second[0], score, levels)
 
 
 _single = jax.jit(_single_core, static_argnames=("score", "levels", "lobe_deg", "cone_deg"))
+
+
+# --- one snapshot, the flight loop's call: the same search written for few, fused XLA kernels ------------------
+# XLA:CPU runs one kernel ("thunk") per fusion at ~0.3-0.5 us fixed cost each; a tiny dot or a reduction over 3-10
+# elements is a kernel of its own, and a float max over the grid is a slow NaN-aware tree (2292 points: 3 kernels,
+# ~3 us). For one snapshot the batched formulation is a chain of ~100 such kernels (measured ~48 us per call with
+# device arrays, of which the arithmetic is ~5 us). Here every sum over the 10 antennas, the 3 coordinates and the
+# 9 patch candidates is unrolled into elementwise adds / selects (they fuse; ~60 kernels, ~32 us), and the grid
+# argmax is an integer max over order-preserving keys of the scores (exact: the key order is the float order for
+# non-NaN scores, and the key maps back to the very score). Same formulas as the batched path, summed in another
+# order (float rounding): tests/test_doa_estimator_fastpaths.py holds it to the general path (float64, 1e-9) and to
+# the NumPy implementation on real flight rows. (Separate x, y, z arrays for the directions measured slower: XLA
+# then splits every coordinate into its own kernels.)
+
+
+def _usum(x: jax.Array) -> jax.Array:
+    """Sum over the (small, static) leading axis as an unrolled chain of adds: (K, ...) -> (...)."""
+    acc = x[0]
+    for i in range(1, x.shape[0]):
+        acc = acc + x[i]
+    return acc
+
+
+def _uargmax(s: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """:func:`first_argmax` of a short (K,) vector as an unrolled select chain (first index of the maximum)."""
+    k, best = jnp.zeros((), jnp.int32), s[0]
+    for j in range(1, s.shape[0]):
+        better = s[j] > best
+        k = jnp.where(better, j, k)
+        best = jnp.where(better, s[j], best)
+    return k, best
+
+
+def _int_of(dtype):
+    return jnp.int64 if jnp.dtype(dtype).itemsize == 8 else jnp.int32
+
+
+def order_key(s: jax.Array) -> jax.Array:
+    """Float scores -> signed integers of the same width in the same order (for non-NaN values; -0 < +0)."""
+    it = _int_of(s.dtype)
+    b = jax.lax.bitcast_convert_type(s, it)
+    return jnp.where(b < 0, b ^ jnp.array(jnp.iinfo(it).max, it), b)
+
+
+def from_key(k: jax.Array, dtype) -> jax.Array:
+    """Inverse of :func:`order_key`."""
+    it = _int_of(dtype)
+    return jax.lax.bitcast_convert_type(jnp.where(k < 0, k ^ jnp.array(jnp.iinfo(it).max, it), k), dtype)
+
+
+def key_argmax(s: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """:func:`first_argmax` of (G,) scores through integer keys (two fast integer reductions): (index, max)."""
+    key = order_key(s)
+    top = jnp.max(key)
+    g = s.shape[-1]
+    idx = jnp.min(jnp.where(key >= top, jnp.arange(g, dtype=jnp.int32), g))
+    return jnp.minimum(idx, g - 1), from_key(top, s.dtype)
+
+
+def _centered1(y: jax.Array, mask: jax.Array):
+    """:func:`_centered` for one snapshot (N,), unrolled: (yn (N,), m (N,), n ())."""
+    m = mask.astype(y.dtype)
+    n = _usum(m)
+    y0 = jnp.where(mask, y, 0.0)
+    yc = m * (y0 - _usum(y0) / jnp.maximum(n, 1.0))
+    yn = yc / jnp.maximum(jnp.sqrt(_usum(yc * yc)), 1e-6)
+    return yn, m, n
+
+
+def _norm3(v: jax.Array) -> jax.Array:
+    """Euclidean norm over the last axis of size 3, elementwise: (..., 3) -> (...)."""
+    return jnp.sqrt(v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2])
+
+
+def _centroid1(table: GridTable, y: jax.Array, mask: jax.Array) -> jax.Array:
+    """:func:`power_centroid` for one snapshot, unrolled over the antennas: (3,)."""
+    top = jnp.max(jnp.where(mask, y, -1e3))
+    w = jnp.where(mask, jnp.exp((jnp.where(mask, y, top) - top) * (np.log(10.0) / 10.0)), 0.0)
+    uf = _usum(w[:, None] * table.frames[:, 2])
+    uf = uf.at[2].set(jnp.maximum(uf[2], 0.0))
+    return uf / jnp.maximum(_norm3(uf), 1e-9)
+
+
+def _patch1(u0: jax.Array, step: jax.Array) -> jax.Array:
+    """:func:`_patch` (half = 1: 9 directions (9, 3), same order) with elementwise norms."""
+    ref = jnp.where(jnp.abs(u0[2]) > 0.9, jnp.array([1.0, 0.0, 0.0], u0.dtype), jnp.array([0.0, 0.0, 1.0], u0.dtype))
+    t1 = jnp.cross(ref, u0)
+    t1 = t1 / _norm3(t1)
+    t2 = jnp.cross(u0, t1)
+    k = jnp.arange(-1, 2, dtype=u0.dtype) * step
+    a, b = jnp.meshgrid(k, k)
+    p = u0 + jnp.tan(a.ravel())[:, None] * t1 + jnp.tan(b.ravel())[:, None] * t2
+    p = p.at[:, 2].set(jnp.maximum(p[:, 2], 0.0))
+    return p / _norm3(p)[:, None]
+
+
+def _cols1(table: GridTable, cand: jax.Array) -> jax.Array:
+    """:func:`_gains_cols` (axisymmetric z-lookup) with the 3-term projection unrolled: (K, 3) -> (N, K)."""
+    d = table.frames[:, 2]
+    t = (d[:, 0:1] * cand[:, 0] + d[:, 1:2] * cand[:, 1] + d[:, 2:3] * cand[:, 2] + 1.0) / table.dz
+    i = jnp.clip(jnp.floor(t), 0, KZ - 1)
+    f = t - i
+    c = table.zcoef[i.astype(jnp.int32)]
+    return c[..., 0] + f * (c[..., 1] + f * (c[..., 2] + f * c[..., 3]))
+
+
+def _quadratic_peak1(u0, cand, sc, step, peak):
+    """:func:`_quadratic_peak` with the unrolled argmax and norm."""
+    s = sc.reshape(3, 3)
+    ga = (s[1, 2] - s[1, 0]) / 2
+    gb = (s[2, 1] - s[0, 1]) / 2
+    haa = s[1, 2] - 2 * s[1, 1] + s[1, 0]
+    hbb = s[2, 1] - 2 * s[1, 1] + s[0, 1]
+    hab = (s[2, 2] - s[2, 0] - s[0, 2] + s[0, 0]) / 4
+    det = haa * hbb - hab * hab
+    ok = (haa < 0) & (det > 0)
+    sdet = jnp.where(ok, det, 1.0)
+    da = -(hbb * ga - hab * gb) / sdet
+    db = -(haa * gb - hab * ga) / sdet
+    ok = ok & (jnp.abs(da) <= 1.0) & (jnp.abs(db) <= 1.0)
+    pred = s[1, 1] + 0.5 * (ga * da + gb * db)
+    ta = (cand[5] - u0) / jnp.tan(step)
+    tb = (cand[7] - u0) / jnp.tan(step)
+    uq = u0 + jnp.tan(step * da) * ta + jnp.tan(step * db) * tb
+    uq = uq.at[2].set(jnp.maximum(uq[2], 0.0))
+    uq = uq / _norm3(uq)
+    k, top = _uargmax(sc)
+    best_u = jnp.where(top > peak, cand[k], u0)
+    best = jnp.maximum(top, peak)
+    use_q = ok & (pred >= best)
+    return jnp.where(use_q, uq, best_u), jnp.where(use_q, pred, best)
+
+
+def _single_fast(table: GridTable, y: jax.Array, mask: jax.Array, levels: int, lobe_deg: float,
+                 cone_deg: float | None, margin: bool = True) -> Estimate:
+    """The correlation search for one snapshot y, mask (N,) on an axisymmetric table (:func:`_fast_ok`), in few
+    fused kernels; margin=False skips the second-lobe search (margin NaN) for callers that drop it."""
+    y = y.astype(table.gains.dtype)
+    g = table.dirs.shape[0]
+    yn, m, n = _centered1(y, mask)
+    gt, gt2 = table.gains_t[:, :g], table.gains_t[:, g:]  # (N, G) rows: S^T, (S^2)^T
+    num = _usum(yn[:, None] * gt)
+    s1 = _usum(m[:, None] * gt)
+    grid_score = _rho(num, _usum(m[:, None] * gt2) - s1 * s1 / jnp.maximum(n, 1.0), n)  # (G,)
+    dx, dy, dz = table.dirs[:, 0], table.dirs[:, 1], table.dirs[:, 2]
+    if cone_deg is not None:
+        cen = _centroid1(table, y, mask)
+        inside = dx * cen[0] + dy * cen[1] + dz * cen[2] >= np.cos(np.radians(cone_deg))
+        grid_score = jnp.where(inside, grid_score, -jnp.inf)
+    k, peak = key_argmax(grid_score)
+    u = table.dirs[k]
+    if margin:
+        far = dx * u[0] + dy * u[1] + dz * u[2] < np.cos(np.radians(lobe_deg))
+        second = from_key(jnp.max(jnp.where(far, order_key(grid_score), jnp.iinfo(_int_of(y.dtype)).min)), y.dtype)
+    step = table.spacing_rad * 0.5
+    for level in range(levels):
+        cand = _patch1(u, step)
+        gc = _cols1(table, cand)  # (N, 9)
+        c1 = _usum(m[:, None] * gc)
+        sc = _rho(_usum(yn[:, None] * gc), _usum(m[:, None] * (gc * gc)) - c1 * c1 / jnp.maximum(n, 1.0), n)
+        if level == levels - 1:
+            u, peak = _quadratic_peak1(u, cand, sc, step, peak)
+        else:
+            j, best = _uargmax(sc)
+            u = jnp.where(best > peak, cand[j], u)
+            peak = jnp.maximum(best, peak)
+        step = step * 0.5
+    u = jnp.where(n < 3, _centroid1(table, y, mask), u)
+    nan = jnp.array(jnp.nan, u.dtype)
+    u = jnp.where(n >= 1, u, nan)
+    ok = n >= 3
+    az = jnp.mod(jnp.arctan2(-u[1], u[0]), 2 * jnp.pi)
+    el = jnp.arcsin(jnp.clip(u[2], -1.0, 1.0))
+    mg = jnp.where(ok, peak - second, nan) if margin else nan
+    return Estimate(u, az, el, jnp.where(ok, peak, nan), mg, n)
+
+
+def _fast_ok(table: GridTable, score) -> bool:
+    """The fused one-snapshot path applies: the paper's correlation on an axisymmetric table."""
+    return _is_correlation(score) and table.zcoef.ndim == 2
 
 
 CHUNK = 64  # snapshots per vmapped grid block: keeps the (chunk, G) scores in cache (5x faster than one vmap)
@@ -328,18 +519,19 @@ _batch = jax.jit(_batch_core, static_argnames=("score", "levels", "lobe_deg", "c
 
 def packed(table: GridTable, rss_dbm: jax.Array, floor_dbm: jax.Array, offsets_db: jax.Array | None = None,
            score: Score = correlation_score, levels: int = 3, lobe_deg: float = 30.0,
-           cone_deg: float | None = None) -> jax.Array:
+           cone_deg: float | None = None, margin: bool = True) -> jax.Array:
     """Raw readings in, one array out (the flight loop's call; jit it with the table closed over).
 
     rss_dbm (..., N) dBm (NaN / <= -127 missing, <= floor_dbm censored); offsets_db (N,) subtracted from
-    the readings. Returns (..., 5): az_rad, el_rad, peak, margin, n_valid.
+    the readings. Returns (..., 5): az_rad, el_rad, peak, margin, n_valid. margin=False: a caller that drops
+    the margin column lets one snapshot (N,) skip the second-lobe search (that column is then NaN).
     """
     y = rss_dbm.astype(table.gains.dtype)
     mask = valid_mask(y) & (y > floor_dbm + 1e-6)
     if offsets_db is not None:
         y = y - offsets_db.astype(y.dtype)
     if y.ndim == 1:
-        e = _single_core(table, y, mask, score, levels, lobe_deg, cone_deg)
+        e = _single_core(table, y, mask, score, levels, lobe_deg, cone_deg, margin)
     else:
         lead, n = y.shape[:-1], y.shape[-1]
         e = _batch_core(table, y.reshape(-1, n), mask.reshape(-1, n), score, levels, lobe_deg, cone_deg)

@@ -88,16 +88,45 @@ class DirectionFinder:
             table = self.table
             off = None if self.offsets_db is None else jnp.asarray(self.offsets_db, table.gains.dtype)
             score, levels, cone = self.score, self.levels, self.cone_deg
-            self._packed = jax.jit(lambda y, floor: packed(table, y, floor, off, score, levels, cone_deg=cone))
+            # only (az, el, peak) leave the call: the margin is not computed for one snapshot, n_valid is DCE'd
+            self._packed = jax.jit(lambda y, floor: packed(table, y, floor, off, score, levels, cone_deg=cone,
+                                                           margin=False)[..., :3])
         return self._packed
 
     def estimate(self, rss_dbm, floor_dbm: float | None = None):
         """(az_deg, el_deg, quality) as numpy arrays of shape (...); quality = peak correlation (NaN where
-        fewer than 3 antennas were usable; with 1-2 the direction is their power-weighted look direction)."""
+        fewer than 3 antennas were usable; with 1-2 the direction is their power-weighted look direction).
+
+        One snapshot (N,) is the flight loop's call: one jitted call (the fused one-snapshot search), numpy in
+        and out; see :func:`low_latency_dispatch` for the onboard process.
+        """
         y = np.asarray(rss_dbm, dtype=np.float32)
         if y.shape[-1:] != (self.layout.n,):
             raise UserError(f"rss_dbm: expected last dimension {self.layout.n} (antennas {', '.join(self.tags)}), "
                             f"got shape {tuple(y.shape)}")
         floor = self.floor_dbm if floor_dbm is None else floor_dbm
         out = np.asarray(self._packed_fn()(y, np.float32(-np.inf if floor is None else floor)), float)
-        return np.degrees(out[..., 0]), np.degrees(out[..., 1]), out[..., 2]
+        deg = np.degrees(out[..., :2])
+        return deg[..., 0], deg[..., 1], out[..., 2]
+
+
+def low_latency_dispatch() -> bool:
+    """Run jitted CPU calls inline in the calling thread (JAX's ``jax_cpu_enable_async_dispatch=False``), for the
+    onboard process, whose loop waits for every estimate anyway. Process-wide and read when JAX creates its CPU
+    client, so call it before the first JAX computation; returns whether it is in effect. Opt-in, a trade-off
+    measured with ``wi2sar bench estimator`` (2-core VM, load 12-18): the one-snapshot call no longer hands off
+    to JAX's dispatch thread and waits for it (p50 37 us vs 73-92 us), but large batched calls lose throughput
+    (median run 29-38k vs 45-82k snapshots/s; best runs similar), so use it in a process that estimates one
+    snapshot per call.
+    """
+    import jax
+
+    try:
+        from jax._src import xla_bridge
+
+        started = bool(xla_bridge._backends)
+    except (ImportError, AttributeError):  # private API moved: trust the flag
+        started = False
+    if not started:
+        jax.config.update("jax_cpu_enable_async_dispatch", False)
+    return not jax.config.values.get("jax_cpu_enable_async_dispatch", True)

@@ -1,12 +1,16 @@
 """Plain-NumPy implementation of the same search as :mod:`wi2sar.doa.estimator` (benchmark baseline and
-an independent check): masked de-meaned correlation over the grid table, argmax, and the same
-coarse-to-fine 3 x 3 tangent-plane pattern search (with the final quadratic step) on the same
-Catmull-Rom template lookup.
+an independent check): masked de-meaned correlation over the grid table (same variance floor and clip),
+the optional cone around the valid antennas' power centroid, first-index argmax, and the same coarse-to-fine
+3 x 3 tangent-plane pattern search (with the final quadratic step) on the same template lookup (the
+axisymmetric z-cubic where the table has one, else the Catmull-Rom (theta, phi) lookup), the same few-antenna
+fallback. Written independently of the jitted code, with NumPy's own reductions.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+VAR_FLOOR_DB2 = 0.01  # = wi2sar.doa.estimator.GAIN_VAR_FLOOR_DB2 (restated: this module must not import jax)
 
 
 def _cr(f):
@@ -33,16 +37,38 @@ def gains(gain_db: np.ndarray, dtheta: float, frames: np.ndarray, u: np.ndarray)
     return np.einsum("...a,...ab,...b->...", wp, gain_db[rows[..., :, None], cols[..., None, :]], wt)
 
 
+def zgains(zcoef: np.ndarray, dz: float, look: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """The axisymmetric z-cubic lookup (table.zcoef (KZ, 4), step dz) for look dirs (N, 3), u (M, 3) -> (M, N)."""
+    t = (u @ look.T + 1.0) / dz
+    i = np.clip(np.floor(t), 0, zcoef.shape[0] - 1)
+    f = t - i
+    c = zcoef[i.astype(int)]
+    return c[..., 0] + f * (c[..., 1] + f * (c[..., 2] + f * c[..., 3]))
+
+
+def _rho(num, var, n):
+    return np.clip(num / np.sqrt(np.maximum(var, VAR_FLOOR_DB2 * max(n, 1.0))), -1.0, 1.0)
+
+
 def correlation(g: np.ndarray, y: np.ndarray, mask: np.ndarray, g2: np.ndarray | None = None) -> np.ndarray:
-    """Masked de-meaned correlation of rows of g (G, N) with y (N,) -> (G,)."""
+    """Masked de-meaned correlation of rows of g (G, N) with y (N,) -> (G,), floored and clipped to [-1, 1]."""
     m = mask.astype(g.dtype)
-    n = max(m.sum(), 1.0)
+    n = m.sum()
     y0 = np.where(mask, y, 0.0)
-    yc = m * (y0 - y0.sum() / n)
+    yc = m * (y0 - y0.sum() / max(n, 1.0))
     yn = yc / max(np.linalg.norm(yc), 1e-6)
     s1 = g @ m
-    var = (g * g if g2 is None else g2) @ m - s1 * s1 / n
-    return (g @ yn) / np.sqrt(np.maximum(var, 1e-6))
+    var = (g * g if g2 is None else g2) @ m - s1 * s1 / max(n, 1.0)
+    return _rho(g @ yn, var, n)
+
+
+def centroid(look: np.ndarray, y: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Power-weighted mean of the valid antennas' look directions (N, 3) (z clipped >= 0) -> (3,)."""
+    top = np.max(np.where(mask, y, -1e3))
+    w = np.where(mask, 10.0 ** ((np.where(mask, y, top) - top) / 10.0), 0.0)
+    uf = w @ look
+    uf[2] = max(uf[2], 0.0)
+    return uf / max(np.linalg.norm(uf), 1e-9)
 
 
 def _patch(u0, step, half=1):
@@ -76,23 +102,34 @@ def _quadratic(u0, cand, sc, step):
 
 class NumpyEstimator:
     """Holds numpy copies of a :class:`wi2sar.doa.estimator.GridTable`; ``estimate`` one snapshot,
-    ``estimate_batch`` many (grid scores as one matrix product, refinement per snapshot)."""
+    ``estimate_batch`` many (grid scores as one matrix product, refinement per snapshot).
+    cone_deg: as :func:`wi2sar.doa.estimator.estimate` (None: the whole hemisphere)."""
 
-    def __init__(self, table, levels: int = 3, dtype=np.float32):
+    def __init__(self, table, levels: int = 3, dtype=np.float32, cone_deg: float | None = None):
         self.dirs = np.asarray(table.dirs, dtype)
         self.g = np.asarray(table.gains, dtype)
         self.g2 = self.g * self.g
         self.frames = np.asarray(table.frames, dtype)
+        self.look = np.ascontiguousarray(self.frames[:, 2])
         self.tpl = np.asarray(table.tpl.gain_db, dtype)
         self.dtheta = float(table.tpl.dtheta_rad)
+        zc = np.asarray(table.zcoef, dtype)
+        self.zcoef = zc if zc.ndim == 2 else None
+        self.dz = float(table.dz)
         self.spacing = float(table.spacing_rad)
         self.levels = levels
+        self.cos_cone = None if cone_deg is None else float(np.cos(np.radians(cone_deg)))
+
+    def _gains(self, cand):
+        if self.zcoef is not None:
+            return zgains(self.zcoef, self.dz, self.look, cand)
+        return gains(self.tpl, self.dtheta, self.frames, cand)
 
     def _refine(self, u, peak, y, mask):
         step = self.spacing * 0.5
         for level in range(self.levels):
             cand = _patch(u, step)
-            sc = correlation(gains(self.tpl, self.dtheta, self.frames, cand), y, mask)
+            sc = correlation(self._gains(cand), y, mask)
             k = int(np.argmax(sc))
             best_u, best = (cand[k], sc[k]) if sc[k] > peak else (u, peak)
             if level == self.levels - 1:
@@ -103,24 +140,32 @@ class NumpyEstimator:
             step *= 0.5
         return u, peak
 
+    def _finish(self, sc, y, mask):
+        if self.cos_cone is not None:
+            sc = np.where(self.dirs @ centroid(self.look, y, mask) >= self.cos_cone, sc, -np.inf)
+        k = int(np.argmax(sc))
+        n = int(mask.sum())
+        if n < 3:  # the jitted estimator's fallback: power centroid (1-2 antennas), NaN (none)
+            return (centroid(self.look, y, mask) if n else np.full(3, np.nan)), np.nan
+        return self._refine(self.dirs[k], sc[k], y, mask)
+
     def estimate(self, y: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, float]:
         """(N,) -> (u (3,), peak)."""
-        sc = correlation(self.g, y.astype(self.g.dtype), mask, self.g2)
-        k = int(np.argmax(sc))
-        return self._refine(self.dirs[k], sc[k], y, mask)
+        y = y.astype(self.g.dtype)
+        return self._finish(correlation(self.g, y, mask, self.g2), y, mask)
 
     def estimate_batch(self, y: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """(B, N) -> (B, 3)."""
+        y = y.astype(self.g.dtype)
         m = mask.astype(self.g.dtype)
-        n = np.maximum(m.sum(1, keepdims=True), 1.0)
-        y0 = np.where(mask, y, 0.0).astype(self.g.dtype)
-        yc = m * (y0 - y0.sum(1, keepdims=True) / n)
+        n = m.sum(1, keepdims=True)
+        y0 = np.where(mask, y, 0.0)
+        yc = m * (y0 - y0.sum(1, keepdims=True) / np.maximum(n, 1.0))
         yn = yc / np.maximum(np.linalg.norm(yc, axis=1, keepdims=True), 1e-6)
         s1 = m @ self.g.T
-        var = m @ self.g2.T - s1 * s1 / n
-        sc = (yn @ self.g.T) / np.sqrt(np.maximum(var, 1e-6))
-        k = np.argmax(sc, axis=1)
+        var = m @ self.g2.T - s1 * s1 / np.maximum(n, 1.0)
+        sc = np.clip((yn @ self.g.T) / np.sqrt(np.maximum(var, VAR_FLOOR_DB2 * np.maximum(n, 1.0))), -1.0, 1.0)
         out = np.empty((y.shape[0], 3))
         for b in range(y.shape[0]):
-            out[b] = self._refine(self.dirs[k[b]], sc[b, k[b]], y[b], mask[b])[0]
+            out[b] = self._finish(sc[b], y[b], mask[b])[0]
         return out
