@@ -79,3 +79,69 @@ def test_rician_mean_power_and_quantization():
     q = ch.quantize_dbm(np.array([-50.4, -94.9, -96.0]), -95.0, 1.0)
     assert q.tolist() == [-50, -95, -128]
     assert ch.decode_prob(-92.0, -92.0) == pytest.approx(0.5)
+
+
+def _receive_one_packet(rss, groups, u, sens, width, floor, quant):
+    """The per-packet, per-NIC receiver written out in scalar Python (what the world did packet by packet)."""
+    import math
+
+    out = []
+    for j, idx in enumerate(groups):
+        chains = [rss[i] for i in idx]
+        x = (max(chains) - sens) / width
+        decoded = u[j, 0] < 1.0 / (1.0 + math.exp(-min(max(x, -60.0), 60.0)))
+        q = [ch.MISSING_DBM if c < floor else int(min(max(round(c / quant) * quant, -127), 0)) for c in chains]
+        if u[j, 1] < 0.15:
+            q[int(u[j, 2] * len(q))] = ch.MISSING_DBM
+        out.append((decoded, q, 0.0001 + 0.0019 * u[j, 2]))
+    return out
+
+
+def test_vectorized_receiver_is_the_per_packet_receiver():
+    """Block receiver (packet_draws + receive) == the scalar per-packet rules, uneven NICs (2, 3, 1 chains)."""
+    rng = np.random.default_rng(4)
+    groups = [[0, 1], [2, 3, 4], [5]]
+    n_chains = [len(g) for g in groups]
+    idx = np.array([g + [g[0]] * (3 - len(g)) for g in groups])
+    sens, width, floor, quant = -92.0, 1.0, -95.0, 1.0
+    fade = ch.rician_db(rng, 3.0, (1, 3000, 6))
+    u = rng.random((3000, 3, 3))
+    d = ch.packet_draws(fade, u, n_chains)
+    rss = rng.uniform(-100.0, -80.0, (3000, 6)) + d.fade_db[0]
+    decoded, q = ch.receive(rss, idx, d.decode_logit, d.drop, sens, width, floor, quant)
+    for k in range(3000):
+        for j, (dec, qj, t_off) in enumerate(_receive_one_packet(rss[k], groups, u[k], sens, width, floor, quant)):
+            margin = (rss[k, groups[j]].max() - sens) / width
+            if abs(d.decode_logit[k, j] - margin) > 1e-9:  # not on the float edge of the logistic
+                assert bool(decoded[k, j]) == dec
+            assert q[k, j, :len(groups[j])].tolist() == qj
+            assert (q[k, j, len(groups[j]):] == ch.MISSING_DBM).all()  # padding reads as missing
+            assert d.t_off_s[k, j] == pytest.approx(t_off)
+    assert 0.12 < (q[:, 0, :2] == ch.MISSING_DBM).any(-1)[rss[:, :2].min(-1) > -94].mean() < 0.18  # 15 % one-chain
+
+
+def test_packet_draws_fading_is_rician():
+    """Bulk fading keeps the Rician statistics: mean power 1, and the K factor from the power's moments."""
+    d = ch.draw_packets(np.random.default_rng(2), [3.0, 9.0], 10, np.array([2] * 5), 20_000)
+    for k, f in zip((3.0, 9.0), d.fade_db, strict=True):
+        p = 10 ** (f.ravel() / 10)
+        assert np.mean(p) == pytest.approx(1.0, rel=0.01)
+        k_lin = 10 ** (k / 10)
+        assert np.var(p) == pytest.approx((1 + 2 * k_lin) / (1 + k_lin) ** 2, rel=0.03)
+
+
+def test_beam_table_cache_returns_the_computed_table(tmp_path, monkeypatch):
+    from wi2sar.template.format import Template
+
+    monkeypatch.setenv("WI2SAR_CACHE", str(tmp_path))
+    theta, phi = np.linspace(0.0, 180.0, 37), np.arange(0.0, 360.0, 10.0)
+    gain = 8.0 - 20.0 * (theta[None, :] / 180.0) ** 2 + 0.5 * np.cos(np.radians(phi))[:, None]
+    tpl = Template(theta, phi, gain, {})
+    look = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    first = ch.Beam(look, tpl, step_deg=5.0)
+    assert list((tmp_path / "beam").glob("*.npy"))
+    again = ch.Beam(look, tpl, step_deg=5.0)
+    assert np.array_equal(first.table, again.table)
+    assert np.array_equal(first.table, ch._beam_table(tpl, look, np.radians(5.0)))
+    other = ch.Beam(look[::-1], tpl, step_deg=5.0)  # a different layout is a different table
+    assert not np.array_equal(other.table, first.table)

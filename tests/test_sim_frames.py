@@ -120,3 +120,19 @@ def test_scan_interval_medians_are_the_papers(mode):
     st = Station("x", STA, np.zeros(3), 15.0, mode, "s", "p" * 8, rng=np.random.default_rng(7))
     draws = [st._scan_interval() for _ in range(4000)]
     assert np.median(draws) == pytest.approx(SCAN_MEDIAN_S[mode], rel=0.05)
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 3])
+def test_precomputed_radiotap_header_is_the_packed_header(n):
+    """The world's fast path (fixed prefix + signal fields computed for a block) is radiotap() byte for byte,
+    and the runtime parses it to the same chains."""
+    rng = np.random.default_rng(n)
+    chains = rng.integers(-128, 1, size=(50, n)) if n else np.zeros((50, 0), int)
+    head, pre = F.radiotap_prefix(n)
+    tails = F.signal_tails(chains) if n else np.zeros((50, 0), np.int8)
+    for k in range(50):
+        t_us, freq = int(rng.integers(0, 2**40)), int(rng.choice([2437, 5745]))
+        fast = head + pre.pack(t_us, 0x10, freq, F.channel_flags(freq)) + tails[k].tobytes()
+        assert fast == F.radiotap(t_us, freq, chains[k].tolist())
+        fr = parse_frame(fast + F.data_frame(STA, AP, 7, b"\x00" * 8))
+        assert [d for _, d in fr.chains] == [c for c in chains[k].tolist() if c != -128]

@@ -21,6 +21,7 @@ handshakes, through the runtime's pcapng ring), ``telemetry.jsonl`` (the link's 
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import sys
@@ -72,13 +73,46 @@ class JsonLog:
 
 
 class _Timer:
+    """Wall seconds per section (``s``) and this process's CPU seconds per section (``cpu``: on a shared
+    machine the wall split depends on the load, the CPU split much less)."""
+
     def __init__(self):
         self.s = defaultdict(float)
+        self.cpu = defaultdict(float)
+        self._c = time.process_time()
 
     def add(self, key: str, t0: float) -> float:
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         self.s[key] += t - t0
+        self.cpu[key] += c - self._c
+        self._c = c
         return t
+
+    def mark(self) -> float:
+        """Start a section here (wall and CPU)."""
+        self._c = time.process_time()
+        return time.perf_counter()
+
+
+def enable_compile_cache() -> str | None:
+    """JAX's persistent compilation cache, so a mission's startup does not recompile the estimator, fusion and
+    beam programs every run: ``WI2SAR_JAX_CACHE``, default ``$WI2SAR_CACHE/jax`` (``~/.cache/wi2sar/jax``);
+    ``off`` disables. Left alone when the caller configured one. Returns the directory in use."""
+    import jax
+
+    if jax.config.jax_compilation_cache_dir:
+        return jax.config.jax_compilation_cache_dir
+    base = os.environ.get("WI2SAR_CACHE", str(Path.home() / ".cache" / "wi2sar"))
+    path = os.environ.get("WI2SAR_JAX_CACHE", base if base.lower() == "off" else str(Path(base) / "jax"))
+    if path.lower() == "off":
+        return None
+    try:
+        Path(path).mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    return path
 
 
 def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehicle: str = "sim",
@@ -90,6 +124,8 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
     ``radio``: None = the simulated ``RadioWorld``; else a source with its interface (``mission.live.FrameSource``:
     live monitor capture + hostapd, or replayed captures) -- everything after the frame bytes is the same."""
     import jax  # noqa: F401 -- import before timing (first import is slow)
+
+    enable_compile_cache()
 
     from wi2sar.array import load_layout
     from wi2sar.flight.guidance import GuidanceState, TargetQueue, guidance_step
@@ -179,10 +215,14 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
     cpu_loop0 = time.process_time()
     log.write("takeoff-done", 0.0, vehicle_t_s=t0)
     timer.add("startup", wall0)
+    gc.freeze()  # startup's objects (JAX, templates, tables) are permanent: the collector stops re-scanning them
+    gc_threshold = gc.get_threshold()
+    gc.set_threshold(max(gc_threshold[0], 20_000), *gc_threshold[1:])  # frames and messages are short-lived
 
     tracks: dict[bytes, Track] = {}
     first_heard: dict[bytes, float] = {}
     truth_in_range: dict[str, float] = {}
+    n_victims = sum(1 for st in world.stations if st.victim)
     counters = defaultdict(int)
     nic_last: dict[str, float] = {n: 0.0 for n in world.nic_ids}
     nic_silent: set[str] = set()
@@ -212,7 +252,7 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
             rel_t = t - t0
             if rel_t >= sc.meta.duration_s:
                 break
-            tw = time.perf_counter()
+            tw = timer.mark()
             pos_true, rot_true = veh.truth_pose()
             t_from = world_end if 0.0 <= rel_t - world_end < 5.0 else rel_t  # mode changes advance the clock
             caps = world.step(t_from, rel_t + tick_s, Pose(pos_true, rot_true))
@@ -231,33 +271,39 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
                             registry.prove(sta, ssid, "hostapd", rel_t)
                             tracks[sta] = Track(sta, ssid.decode(), rel_t, first_heard.get(sta, rel_t))
                             log.write("proven", rel_t, mac=ev.mac, ssid=ssid.decode(), method="hostapd")
-            for cap in caps:
+            proven, push = registry.proven, agg.push  # (a set mutated in place; bound once per tick)
+            n_ok = 0
+            for nic, t_c, data in caps:
                 try:
-                    fr = parse_frame(cap.data)
+                    fr = parse_frame(data)
                 except MalformedFrame:
                     counters["malformed"] += 1
                     continue
-                counters["frames"] += 1
-                nic_last[cap.nic] = cap.t_s
-                if fr.ta is not None and fr.ta not in first_heard:
-                    first_heard[fr.ta] = cap.t_s
-                for proof in tracker.push(cap.t_s, fr):
-                    if proof.sta not in registry.proven:
-                        registry.prove(proof.sta, proof.ssid, "m2-mic", cap.t_s, proof.bssid)
-                        tracks[proof.sta] = Track(proof.sta, proof.ssid.decode(), cap.t_s,
-                                                  first_heard.get(proof.sta, cap.t_s))
-                        log.write("proven", cap.t_s, mac=mac_str(proof.sta), ssid=proof.ssid.decode(),
+                n_ok += 1
+                nic_last[nic] = t_c
+                ta = fr.ta
+                if ta is not None and ta not in first_heard:
+                    first_heard[ta] = t_c
+                for proof in tracker.push(t_c, fr):
+                    if proof.sta not in proven:
+                        registry.prove(proof.sta, proof.ssid, "m2-mic", t_c, proof.bssid)
+                        tracks[proof.sta] = Track(proof.sta, proof.ssid.decode(), t_c,
+                                                  first_heard.get(proof.sta, t_c))
+                        log.write("proven", t_c, mac=mac_str(proof.sta), ssid=proof.ssid.decode(),
                                   bssid=mac_str(proof.bssid), method="m2-mic")
-                if fr.ta in registry.proven or fr.eapol is not None:
-                    ring.write(cap.nic, cap.t_s, cap.data)
-                    registry.heard(fr.ta, cap.t_s)
-                    tr = tracks.get(fr.ta)
+                if ta in proven or fr.eapol is not None:
+                    ring.write(nic, t_c, data)
+                    registry.heard(ta, t_c)
+                    tr = tracks.get(ta)
                     if tr is not None:
-                        tr.last_heard_s = cap.t_s
+                        tr.last_heard_s = t_c
                         if tr.quiet:
                             tr.quiet = False
-                            log.write("recovered", cap.t_s, what=f"target {mac_str(fr.ta)} heard again")
-                snaps += agg.push(cap.nic, cap.t_s, fr)
+                            log.write("recovered", t_c, what=f"target {mac_str(ta)} heard again")
+                got = push(nic, t_c, fr)
+                if got:
+                    snaps += got
+            counters["frames"] += n_ok
             snaps += agg.flush(rel_t + tick_s)
             tw = timer.add("parse + handshake + aggregate", tw)
             for tr in tracks.values():  # a proven target that stops transmitting
@@ -440,12 +486,15 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
                                 log.write("fault", rel_t, what=f"AUTO refused on resume ({exc}); retrying")
             # truth for scoring only: when did the drone enter each victim's working range (the paper's
             # discovery latency: the artifact's fitted ranges, Fig. 10c, LoS or under canopy)?
-            for st in world.stations:
-                if st.victim and st.name not in truth_in_range:
-                    rng_m = range_nlos_m if st.canopy_m > 0 else range_los_m
-                    if float(np.linalg.norm(st.pos_ned - pos_true)) <= rng_m:
-                        truth_in_range[st.name] = rel_t
-            tw = time.perf_counter()
+            if len(truth_in_range) < n_victims:
+                px, py, pz = (float(x) for x in pos_true)
+                for st in world.stations:
+                    if st.victim and st.name not in truth_in_range:
+                        rng_m = range_nlos_m if st.canopy_m > 0 else range_los_m
+                        dx, dy, dz = st.pos_ned[0] - px, st.pos_ned[1] - py, st.pos_ned[2] - pz
+                        if math.sqrt(dx * dx + dy * dy + dz * dz) <= rng_m:
+                            truth_in_range[st.name] = rel_t
+            tw = timer.mark()
             veh.advance(tick_s)
             tw = timer.add("vehicle + MAVLink", tw)
             if speed:
@@ -456,6 +505,8 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
                 bar.update(int(rel_t) - last_bar)
                 last_bar = int(rel_t)
     finally:
+        gc.unfreeze()
+        gc.set_threshold(*gc_threshold)
         if bar is not None:
             bar.close()
         sim_s = veh.now() - t0
@@ -484,6 +535,7 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
                      "aggregator": dict(agg.counters), "handshake": dict(tracker.counters)},
         "faults": faults_seen,
         "time_s": {k: round(v, 3) for k, v in timer.s.items()},
+        "cpu_s": {k: round(v, 3) for k, v in timer.cpu.items()},
         "out": str(out),
     }
     for st in world.stations:  # simulation truth, for the timeline and for debugging (never used to decide)

@@ -13,7 +13,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from wi2sar.frames import rotation_from_euler, rotation_from_quaternion
+from wi2sar.frames import rotation_from_euler
 
 # streams the mission needs (vehicle-time rates): attitude with every radio tick, position at 5 Hz
 MISSION_RATES_HZ = {"ATTITUDE": 10.0, "GLOBAL_POSITION_INT": 5.0, "SYS_STATUS": 1.0, "GPS_RAW_INT": 1.0,
@@ -27,6 +27,21 @@ class Reported(NamedTuple):
     vel_ned: np.ndarray
     link_ok: bool
     mode: str | None
+
+
+def frame_map(src, dst, span_m: float = 1000.0) -> tuple[np.ndarray, np.ndarray]:
+    """Horizontal map between two local frames (``LocalFrame``): dst (north, east) = A @ src (north, east) + b.
+
+    Both are topocentric frames of one ellipsoid, so the map is rigid; it is fitted through three points of
+    src's ground plane with pyproj once (the truth pose needs it every step; two transforms per step cost
+    more than the vehicle's physics). Off the plane (flight altitude) it differs from projecting the geodetic
+    point to the ground by altitude x distance / earth radius: millimetres over a search area.
+    """
+    pts = np.array([[0.0, 0.0], [span_m, 0.0], [0.0, span_m]])
+    lat, lon, _ = src.from_ned(pts[:, 0], pts[:, 1], np.zeros(3))
+    n, e, _ = dst.to_ned(lat, lon, np.zeros(3))
+    q = np.c_[n, e]
+    return (q[1:] - q[0]).T / span_m, q[0]
 
 
 class MavVehicle:
@@ -46,6 +61,7 @@ class MavVehicle:
 
             lat, lon, _ = self.center.from_ned(home_ne_m[0], home_ne_m[1], 0.0)
             self.vehicle = SimVehicle(float(lat), float(lon), 0.0, VehicleParams(endurance_s=3600.0))
+            self._home_to_center = frame_map(self.vehicle.frame, self.center)
             self.server = VehicleServer(self.vehicle, "tcp:127.0.0.1:0", speedup=None, physics_hz=physics_hz)
             conn = self.server.conn_str
             self.link = AutopilotLink.connect(conn, timeout_s=30, clock=self.server.clock, pump=self.server.pump,
@@ -98,9 +114,12 @@ class MavVehicle:
         if self.server is None:
             r = self.reported()
             return (r.pos_ned if r.pos_ned is not None else np.zeros(3)), r.rotation
-        tr = self.server.truth()
-        n, e, _ = self.center.to_ned(tr.lat_deg, tr.lon_deg, 0.0)
-        return np.array([float(n), float(e), -tr.rel_alt_m]), np.asarray(rotation_from_quaternion(tr.quat_wxyz))
+        with self.server.lock:  # the built-in vehicle's state, mapped from its home frame to the area's
+            v = self.server.vehicle
+            pos, rot = v.pos.copy(), v.R.copy()
+        a, b = self._home_to_center
+        ne = a @ pos[:2] + b
+        return np.array([float(ne[0]), float(ne[1]), float(pos[2])]), rot
 
     # -- commands --------------------------------------------------------------------------------------------
     def velocity(self, v_ned: np.ndarray, yaw_rad: float | None = None) -> bool:
@@ -131,4 +150,4 @@ class MavVehicle:
             self.server.close()
 
 
-__all__ = ["MavVehicle", "Reported", "MISSION_RATES_HZ"]
+__all__ = ["MavVehicle", "Reported", "MISSION_RATES_HZ", "frame_map"]

@@ -1,11 +1,12 @@
 """``wi2sar bench mission``: a 15-minute simulated mission with the full frame path, against real time.
 
 The baseline is the wall clock: the ratio is simulated seconds per wall second of the mission loop (startup,
-JAX compilation and the vehicle's 42 s pre-arm wait are reported separately). On a shared machine the wall
-ratio depends on the load (reported), so the ratio per CPU second of this process is reported beside it.
+JAX compilation -- cached across runs, see ``mission.loop.enable_compile_cache`` -- and the vehicle's 42 s
+pre-arm wait, in vehicle time, are reported separately). On a shared machine the wall ratio depends on the
+load (reported), so the ratio per CPU second of this process and the split of CPU seconds are reported beside.
 The scenario is the paper's large-area search (five phones, bystanders, 2 m/s) with 100 m legs so the
 plan outlasts 15 minutes; the report says where the loop's time goes (radio world, parsing + handshake +
-aggregation, estimator, fusion, vehicle + MAVLink).
+aggregation, estimator, fusion, vehicle + MAVLink), in wall and in CPU seconds.
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ def run(args) -> dict:
         r = run_mission(sc, out, seed=0, progress=False, write_pictures=False)
     loop = {k: v for k, v in r["time_s"].items() if k != "startup"}
     loop_s = sum(loop.values())
+    cpu = {k: v for k, v in r.get("cpu_s", {}).items() if k != "startup"}
+    cpu_s = sum(cpu.values())
     return {
         "bench": "mission",
         "scenario": sc.meta.name,
@@ -43,6 +46,8 @@ def run(args) -> dict:
         "x_real_time_with_startup": round(r["sim_seconds"] / max(r["wall_seconds"], 1e-9), 1),
         "time_share": {k: round(v / max(loop_s, 1e-9), 3) for k, v in loop.items()},
         "time_s": r["time_s"],
+        "cpu_share": {k: round(v / max(cpu_s, 1e-9), 3) for k, v in cpu.items()},
+        "cpu_s": r.get("cpu_s", {}),
         "frames": r["counters"]["frames"],
         "frames_per_wall_s": round(r["counters"]["frames"] / max(loop_s, 1e-9)),
         "snapshots": r["counters"]["aggregator"]["snapshots"],

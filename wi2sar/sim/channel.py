@@ -14,7 +14,9 @@
 - Receiver: chains below the noise floor read -128 (missing); values quantized to ``quant_db``; each NIC
   decodes a frame with a logistic probability in the margin of its best chain over the sensitivity.
 
-Everything here is vectorized NumPy (the world steps in packets, not in JIT-sized batches).
+Everything here is vectorized NumPy: the world evaluates the large-scale link of every transmitter once per
+step (:func:`link_budget_dbm`) and the receivers' outcome of a block of packets per transmitter in one call
+(:func:`receive`); JIT-sized batches would not pay for their dispatch at tens of packets per step.
 """
 
 from __future__ import annotations
@@ -106,34 +108,77 @@ class Beam:
         self.params = params
         self.table = None
         if template is not None:
-            import jax.numpy as jnp
-
-            from wi2sar.frames import dir_from_azel
-            from wi2sar.template import lookup
-
             self.step = np.radians(step_deg)
-            az = np.arange(0.0, 2 * np.pi + 1e-9, self.step)
-            el = np.arange(-np.pi / 2, np.pi / 2 + 1e-9, self.step)
-            aa, ee = np.meshgrid(az, el, indexing="ij")
-            u = dir_from_azel(aa, ee)
-            arrs = lookup.template_arrays(template)
-            g = np.asarray(lookup.gains_db(arrs, jnp.asarray(self.look_dirs), jnp.asarray(u)))
-            self.table = g - float(np.max(template.gain_db))  # (A, E, N)
+            self.table = _cached(_beam_key(template, self.look_dirs, step_deg),
+                                 lambda: _beam_table(template, self.look_dirs, self.step))  # (A, E, N)
 
     def gains_db(self, u_lens: np.ndarray) -> np.ndarray:
         """(..., 3) unit incident directions in the lens frame -> (..., N) gain relative to the peak (dB)."""
         if self.table is None:
             return analytic_gains_db(self.look_dirs, u_lens, self.params)
-        from wi2sar.frames import azel_from_dir
-
-        az, el = azel_from_dir(np.asarray(u_lens, float))
-        x = np.clip(az / self.step, 0, self.table.shape[0] - 1.0001)
-        y = np.clip((el + np.pi / 2) / self.step, 0, self.table.shape[1] - 1.0001)
-        i, j = np.floor(x).astype(int), np.floor(y).astype(int)
+        u = np.asarray(u_lens, float)
+        u = u / np.sqrt(np.sum(u * u, axis=-1, keepdims=True))
+        az = np.arctan2(-u[..., 1], u[..., 0]) % (2 * np.pi)  # wi2sar.frames.azel_from_dir, inlined (per step)
+        el = np.arcsin(np.minimum(np.maximum(u[..., 2], -1.0), 1.0))
+        x = np.minimum(np.maximum(az / self.step, 0.0), self.table.shape[0] - 1.0001)
+        y = np.minimum(np.maximum((el + np.pi / 2) / self.step, 0.0), self.table.shape[1] - 1.0001)
+        i, j = x.astype(int), y.astype(int)  # floor: x, y >= 0
         fx, fy = (x - i)[..., None], (y - j)[..., None]
         t = self.table
         return (t[i, j] * (1 - fx) * (1 - fy) + t[i + 1, j] * fx * (1 - fy)
                 + t[i, j + 1] * (1 - fx) * fy + t[i + 1, j + 1] * fx * fy)
+
+
+def _beam_table(template, look_dirs: np.ndarray, step_rad: float) -> np.ndarray:
+    """Gains relative to the template's peak on the (az, el) grid of ``step_rad``: (A, E, N), one JAX call."""
+    import jax.numpy as jnp
+
+    from wi2sar.frames import dir_from_azel
+    from wi2sar.template import lookup
+
+    az = np.arange(0.0, 2 * np.pi + 1e-9, step_rad)
+    el = np.arange(-np.pi / 2, np.pi / 2 + 1e-9, step_rad)
+    aa, ee = np.meshgrid(az, el, indexing="ij")
+    u = dir_from_azel(aa, ee)
+    arrs = lookup.template_arrays(template)
+    g = np.asarray(lookup.gains_db(arrs, jnp.asarray(look_dirs), jnp.asarray(u)))
+    return g - float(np.max(template.gain_db))
+
+
+def _beam_key(template, look_dirs: np.ndarray, step_deg: float) -> str:
+    """Content hash of what a beam table depends on (template grids and gains, look directions, grid step)."""
+    import hashlib
+
+    h = hashlib.sha256(b"beam-table-v1")
+    for a in (template.theta_deg, template.phi_deg, template.gain_db, look_dirs, np.array([step_deg])):
+        a = np.ascontiguousarray(a, float)
+        h.update(str(a.shape).encode() + a.tobytes())
+    return h.hexdigest()[:32]
+
+
+def _cached(key: str, compute) -> np.ndarray:
+    """``compute()`` once per content key, kept as .npy under ``WI2SAR_CACHE`` (default ``~/.cache/wi2sar``;
+    ``off`` disables): a mission's startup should not re-tabulate the same beam every run."""
+    import os
+    from pathlib import Path
+
+    root = os.environ.get("WI2SAR_CACHE", str(Path.home() / ".cache" / "wi2sar"))
+    if root.lower() == "off":
+        return compute()
+    path = Path(root) / "beam" / f"{key}.npy"
+    try:
+        return np.load(path)
+    except (OSError, ValueError):
+        pass
+    table = compute()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp.npy")
+        np.save(tmp, table)
+        os.replace(tmp, path)
+    except OSError:
+        pass
+    return table
 
 
 class ShadowField:
@@ -155,20 +200,35 @@ class ShadowField:
         self.grid = smooth / std * sigma_db
 
     def __call__(self, north_m, east_m):
-        g = self.grid
-        x = (np.asarray(north_m, float) - self.origin_m) / self.cell_m
-        y = (np.asarray(east_m, float) - self.origin_m) / self.cell_m
-        x = np.clip(x, 0, g.shape[0] - 1.001)
-        y = np.clip(y, 0, g.shape[1] - 1.001)
-        i, j = np.floor(x).astype(int), np.floor(y).astype(int)
+        return shadow_db(self.grid, self.origin_m, self.cell_m, north_m, east_m)
+
+
+def shadow_db(grid: np.ndarray, origin_m: float, cell_m: float, north_m, east_m) -> np.ndarray:
+    """Bilinear sample of shadowing grids (..., nx, ny) at (north, east): a stack of S fields sampled at one
+    point gives (S,); one field at (P,) points gives (P,)."""
+    g = grid
+    x = (np.asarray(north_m, float) - origin_m) / cell_m
+    y = (np.asarray(east_m, float) - origin_m) / cell_m
+    if x.ndim == 0 and y.ndim == 0:  # one point (the drone, every step): scalar weights, one 2x2 gather
+        x = min(max(float(x), 0.0), g.shape[-2] - 1.001)
+        y = min(max(float(y), 0.0), g.shape[-1] - 1.001)
+        i, j = int(x), int(y)
         fx, fy = x - i, y - j
-        return (g[i, j] * (1 - fx) * (1 - fy) + g[i + 1, j] * fx * (1 - fy)
-                + g[i, j + 1] * (1 - fx) * fy + g[i + 1, j + 1] * fx * fy)
+        c = g[..., i:i + 2, j:j + 2]
+        return (c[..., 0, 0] * ((1 - fx) * (1 - fy)) + c[..., 1, 0] * (fx * (1 - fy))
+                + c[..., 0, 1] * ((1 - fx) * fy) + c[..., 1, 1] * (fx * fy))
+    x = np.clip(x, 0, g.shape[-2] - 1.001)
+    y = np.clip(y, 0, g.shape[-1] - 1.001)
+    i, j = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy = x - i, y - j
+    return (g[..., i, j] * (1 - fx) * (1 - fy) + g[..., i + 1, j] * fx * (1 - fy)
+            + g[..., i, j + 1] * (1 - fx) * fy + g[..., i + 1, j + 1] * fx * fy)
 
 
-def rician_db(rng: np.random.Generator, k_db: float, shape) -> np.ndarray:
-    """Per-antenna small-scale fading power (dB, mean power 1) with Rician K factor ``k_db``."""
-    k = 10 ** (k_db / 10)
+def rician_db(rng: np.random.Generator, k_db, shape) -> np.ndarray:
+    """Per-antenna small-scale fading power (dB, mean power 1) with Rician K factor ``k_db`` (a float, or an
+    array that broadcasts against ``shape``: one K per transmitter)."""
+    k = 10 ** (np.asarray(k_db, float) / 10)
     los = np.sqrt(k / (k + 1))
     sig = np.sqrt(1 / (2 * (k + 1)))
     re, im = rng.standard_normal(shape), rng.standard_normal(shape)  # same draws as a complex Gaussian, no complex math
@@ -196,6 +256,74 @@ def mean_rss_dbm(tx_power_dbm, rel_ned, freq_hz, canopy_m=0.0, params: ChannelPa
     return np.asarray(tx_power_dbm, float) - loss + params.lens_gain_db
 
 
+def link_budget_dbm(tx_power_dbm, rel_ned, rotation, freq_hz, canopy_m, shadow_dbm, beam: Beam,
+                    gain_error_db, params: ChannelParams = DEFAULT_PARAMS) -> np.ndarray:
+    """Per-antenna large-scale RSS (no fading) of S transmitters at the drone, in one call.
+
+    tx_power_dbm, canopy_m, shadow_dbm: (S,); rel_ned: (S, 3) transmitter minus drone (NED); rotation: (3, 3)
+    body->NED; gain_error_db: (N,) static per-antenna error. Returns (S, N) dBm.
+    """
+    rel = np.asarray(rel_ned, float)
+    dist = np.sqrt(np.sum(rel * rel, axis=-1))
+    u_body = (rel / np.maximum(dist, 1e-6)[:, None]) @ np.asarray(rotation, float)  # R^T u, row-wise
+    # mean_rss_dbm with the distance computed once (same formulas: path loss + Weissberger over the canopy path)
+    sin_el = np.minimum(np.maximum(rel[:, 2] / np.maximum(dist, 1e-9), 1e-3), 1.0)
+    depth = np.minimum(np.asarray(canopy_m, float) / sin_el, dist)
+    loss = path_loss_db(dist, freq_hz, params) + weissberger_db(freq_hz, depth)
+    rss = np.asarray(tx_power_dbm, float) - loss + params.lens_gain_db + shadow_dbm
+    return rss[:, None] + beam.gains_db(u_body) + gain_error_db
+
+
+class PacketDraws(NamedTuple):
+    """Receiver randomness of P packets, drawn in bulk (i.i.d. per packet; G NICs of up to C chains).
+
+    fade_db: (K, P, N) Rician fading for each of K factors; decode_logit: (P, G) logit of the uniform that
+    decides whether each NIC decodes; drop: (P, G, C) the chain a single-chain report loses (iwlwifi, 15 %)
+    and the padding past each NIC's chain count; t_off_s: (P, G) capture offset after the transmission.
+    """
+
+    fade_db: np.ndarray
+    decode_logit: np.ndarray
+    drop: np.ndarray
+    t_off_s: np.ndarray
+
+
+def draw_packets(rng: np.random.Generator, k_db, n_antennas: int, n_chains, n_packets: int) -> PacketDraws:
+    """Draw :class:`PacketDraws` for ``n_packets`` packets; k_db: (K,) Rician factors, n_chains: (G,) per NIC."""
+    k_db = np.asarray(k_db, float)
+    fade = rician_db(rng, k_db[:, None, None], (len(k_db), n_packets, n_antennas))
+    return packet_draws(fade, rng.random((n_packets, len(n_chains), 3)), n_chains)
+
+
+def packet_draws(fade_db: np.ndarray, uniform: np.ndarray, n_chains) -> PacketDraws:
+    """:class:`PacketDraws` from fading (K, P, N) and uniforms (P, G, 3) in [0, 1): decoding, single-chain
+    report (< 0.15), and the chain it loses / the capture offset."""
+    n_chains = np.asarray(n_chains, int)
+    d = np.asarray(uniform, float)
+    with np.errstate(divide="ignore"):
+        logit = np.log(d[..., 0]) - np.log1p(-d[..., 0])  # u < sigmoid(x)  <=>  logit(u) < x
+    c = np.arange(int(n_chains.max()))
+    drop = ((d[..., 1] < 0.15)[..., None] & (c == np.floor(d[..., 2] * n_chains).astype(int)[..., None])) \
+        | (c >= n_chains[:, None])
+    return PacketDraws(fade_db, logit, drop, 0.0001 + 0.0019 * d[..., 2])
+
+
+def receive(rss_dbm, chain_idx, decode_logit, drop, sensitivity_dbm: float, width_db: float,
+            noise_floor_dbm: float, quant_db: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Receivers' view of packets with true per-antenna RSS ``rss_dbm`` (..., N), vectorized over ``...``.
+
+    chain_idx: (G, C) antenna of each NIC's chains (padded with a chain of the same NIC); decode_logit
+    (..., G) and drop (..., G, C) from :func:`draw_packets`. A NIC decodes with the logistic probability of
+    its best chain's margin (:func:`decode_prob`); chains read as :func:`quantize_dbm`, -128 where dropped.
+    Returns decoded (..., G) bool and the reported chains (..., G, C) int (-128 = missing).
+    """
+    chains = np.asarray(rss_dbm, float)[..., chain_idx]
+    x = np.minimum(np.maximum((chains.max(axis=-1) - sensitivity_dbm) / width_db, -60.0), 60.0)
+    q = np.where(drop | (chains < noise_floor_dbm), MISSING_DBM,
+                 np.minimum(np.maximum(np.round(chains / quant_db) * quant_db, -127), 0))
+    return decode_logit < x, q.astype(int)
+
+
 def working_range_m(tx_power_dbm, sensitivity_dbm, freq_hz=F_REF_HZ, lens: bool = True,
                     params: ChannelParams = DEFAULT_PARAMS, excess_db: float = 0.0) -> float:
     """Slant distance at which the large-scale RSS equals the sensitivity (half the frames decode)."""
@@ -206,4 +334,5 @@ def working_range_m(tx_power_dbm, sensitivity_dbm, freq_hz=F_REF_HZ, lens: bool 
 
 __all__ = ["ChannelParams", "Beam", "ShadowField", "weissberger_db", "weissberger_depth_m", "path_loss_db",
            "foliage_depth_m", "analytic_gains_db", "rician_db", "quantize_dbm", "decode_prob", "mean_rss_dbm",
-           "working_range_m", "DEFAULT_PARAMS", "MISSING_DBM", "F_REF_HZ"]
+           "working_range_m", "link_budget_dbm", "receive", "PacketDraws", "draw_packets", "packet_draws", "shadow_db",
+           "DEFAULT_PARAMS", "MISSING_DBM", "F_REF_HZ"]

@@ -10,7 +10,8 @@ serving AP decodes it. Bystanders probe and talk to their own, unknown networks;
 the drone and so are never targets.
 
 Devices only decide *what* they send and *when*; :class:`~wi2sar.sim.world.RadioWorld` decides who hears it
-(the ``radio`` argument: ``uplink(dev, t_s, mpdu, retry_mpdu) -> bool`` and ``downlink_ok(dev, t_s)``).
+(the ``radio`` argument: ``uplink(dev, t_s, mpdu, ack) -> bool`` with ``mpdu`` the bytes or a zero-argument
+maker called only if a monitor captures the frame, and ``downlink_ok(dev, t_s)``).
 """
 
 from __future__ import annotations
@@ -62,8 +63,10 @@ class Station:
     replay: int = 0
     events: list = field(default_factory=list)  # (t_s, what) for the log: associated, disconnected, ...
     own_bssid: bytes = b""
+    random_bytes: ByteStream | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        self.random_bytes = ByteStream(self.rng)
         self.seq = int(self.rng.integers(0, 4096))
         self.next_scan_s = float(self.rng.uniform(0, SCAN_MEDIAN_S[self.power_mode]))
         if not self.victim:
@@ -75,6 +78,10 @@ class Station:
     def _scan_interval(self) -> float:
         return float(SCAN_MEDIAN_S[self.power_mode] * np.exp(SCAN_SIGMA * self.rng.standard_normal()))
 
+    def due(self, t1_s: float) -> bool:
+        """Is a scan or an uplink event scheduled before ``t1_s`` (the radio prepares for its packets)?"""
+        return self.next_scan_s < t1_s or (self.state in ("connected", "own") and self.next_tx_s < t1_s)
+
     def is_silent(self, t_s: float) -> bool:
         return any(a <= t_s < b for a, b in self.silent)
 
@@ -83,10 +90,25 @@ class Station:
         return self.seq
 
     def _send(self, radio, t_s: float, make) -> bool:
-        """Send one MPDU (``make(seq, retry) -> bytes``) with retries; True when the serving AP decoded it."""
+        """Send one MPDU (``make(seq, retry) -> bytes``) with retries; True when the serving AP decoded it.
+
+        The MPDU is built only when a monitor captures it (``radio.uplink`` calls the zero-argument maker),
+        once for the first transmission and once for all retransmissions (same MSDU, retry flag set)."""
         seq = self._next_seq()
+        built: dict[bool, bytes] = {}
+
+        def first() -> bytes:
+            if False not in built:
+                built[False] = make(seq, False)
+            return built[False]
+
+        def again() -> bytes:
+            if True not in built:
+                built[True] = make(seq, True)
+            return built[True]
+
         for k in range(MAX_RETRIES + 1):
-            if radio.uplink(self, t_s + k * 0.0012, make(seq, k > 0)):
+            if radio.uplink(self, t_s + k * 0.0012, again if k else first):
                 return True
         return False
 
@@ -158,8 +180,8 @@ class Station:
         self.last_beacon_s = t_s
         self.events.append((t_s, f"associated with {F.mac_str(bssid)}"))
         for k in range(int(self.rng.integers(8, 20))):  # DHCP, ARP, DNS, connectivity check
-            self._send(radio, t_s + 0.05 + 0.06 * k, lambda s, r: F.data_frame(sa, bssid, s, _payload(self.rng),
-                                                                               retry=r))
+            self._send(radio, t_s + 0.05 + 0.06 * k,
+                       lambda s, r: F.data_frame(sa, bssid, s, _payload(self.random_bytes), retry=r))
         self.next_tx_s = t_s + 1.5
         self.next_scan_s = float("inf")
         return True
@@ -173,9 +195,10 @@ class Station:
                     return F.data_frame(self.mac, bssid, s, b"", subtype=F.QOS_NULL, retry=r)
             else:
                 def make(s, r):
-                    return F.data_frame(self.mac, bssid, s, _payload(self.rng), retry=r)
+                    return F.data_frame(self.mac, bssid, s, _payload(self.random_bytes), retry=r)
             if self.state == "own":  # a bystander's AP is elsewhere: our NICs only overhear it
-                radio.uplink(self, t_s + 0.003 * k, make(self._next_seq(), False), ack=False)
+                seq = self._next_seq()
+                radio.uplink(self, t_s + 0.003 * k, lambda m=make, s=seq: m(s, False), ack=False)
             else:
                 self._send(radio, t_s + 0.003 * k, make)
 
@@ -183,10 +206,28 @@ class Station:
 PAYLOAD_SIZES = (60, 90, 120, 200, 400)
 
 
-def _payload(rng: np.random.Generator) -> bytes:
+class ByteStream:
+    """Uniform random bytes from ``rng``, drawn 64 KiB at a time (one ``Generator.bytes`` call costs ~12 us
+    whatever its size; payloads are 60..400 bytes)."""
+
+    def __init__(self, rng: np.random.Generator, chunk: int = 1 << 16):
+        self.rng, self.chunk = rng, chunk
+        self.buf, self.at = b"", 0
+
+    def take(self, n: int) -> bytes:
+        if self.at + n > len(self.buf):
+            self.buf, self.at = self.rng.bytes(max(self.chunk, n)), 0
+        self.at += n
+        return self.buf[self.at - n:self.at]
+
+    def uniform(self) -> float:
+        return float(self.rng.random())
+
+
+def _payload(stream: ByteStream) -> bytes:
     """An encrypted-looking (CCMP-sized) MSDU: LLC/SNAP IPv4 + random bytes of a typical idle size."""
-    n = PAYLOAD_SIZES[int(rng.integers(len(PAYLOAD_SIZES)))]  # = rng.choice(PAYLOAD_SIZES), same stream, 6x faster
-    return F.LLC_IPV4 + struct.pack(">H", n) + rng.bytes(n)
+    n = PAYLOAD_SIZES[int(stream.uniform() * len(PAYLOAD_SIZES))]  # uniform choice of a size
+    return F.LLC_IPV4 + struct.pack(">H", n) + stream.take(n)
 
 
 __all__ = ["Station", "random_mac", "SCAN_MEDIAN_S", "UPLINK_RATE_HZ"]

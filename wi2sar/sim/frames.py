@@ -65,13 +65,48 @@ def radiotap(tsft_us: int, freq_mhz: int, chains_dbm: list[int], fcs: bool = Tru
         plan = _PLANS[n] = _radiotap_plan(n)
     head, st = plan
     chan_flags = (0x0100 | 0x0040) if freq_mhz > 4000 else (0x0080 | 0x0040)
-    vals = [int(tsft_us) & 0xFFFFFFFFFFFFFFFF, 0x10 if fcs else 0x00, int(freq_mhz), chan_flags]
-    if n:
-        valid = [c for c in chains_dbm if c > -128]
-        vals.append(max(valid) if valid else -128)
-        for k, c in enumerate(chains_dbm):
-            vals += [int(c), k]
+    tsft, flags = int(tsft_us) & 0xFFFFFFFFFFFFFFFF, 0x10 if fcs else 0x00
+    if not n:
+        return head + st.pack(tsft, flags, int(freq_mhz), chan_flags)
+    if n == 2:  # the common case (iwlwifi: two chains per NIC), without the generic argument list
+        a, b = int(chains_dbm[0]), int(chains_dbm[1])
+        return head + st.pack(tsft, flags, int(freq_mhz), chan_flags, max(a, b), a, 0, b, 1)
+    valid = [c for c in chains_dbm if c > -128]
+    vals = [tsft, flags, int(freq_mhz), chan_flags, max(valid) if valid else -128]
+    for k, c in enumerate(chains_dbm):
+        vals += [int(c), k]
     return head + st.pack(*vals)
+
+
+_HDR = struct.Struct("<BBH6s6s6sH")
+_QOS = (struct.pack("<H", 0x0006), struct.pack("<H", 0x0000))  # QoS control: data (TID 6), null
+_FCS = struct.Struct("<I")
+
+
+def radiotap_prefix(n: int) -> tuple[bytes, struct.Struct]:
+    """The header of ``n`` chains up to its signal fields: fixed bytes and the Struct of (tsft, flags, freq,
+    channel flags). ``head + st.pack(...) + signal_tails(chains)[k]`` is :func:`radiotap` byte for byte."""
+    head, full = _PLANS.get(n) or _PLANS.setdefault(n, _radiotap_plan(n))
+    return head, struct.Struct(full.format[:len(full.format) - (1 + 2 * n if n else 0)])
+
+
+def channel_flags(freq_mhz: int) -> int:
+    """Radiotap channel flags: 5 GHz or 2.4 GHz, OFDM."""
+    return (0x0100 | 0x0040) if freq_mhz > 4000 else (0x0080 | 0x0040)
+
+
+def signal_tails(chains_dbm):
+    """Radiotap signal fields of many headers at once: chains (..., n) int dBm (-128 = no energy) -> (..., 1 + 2n)
+    int8 (combined = max over chains, then per chain its dBm and antenna index), as :func:`radiotap` packs them."""
+    import numpy as np
+
+    c = np.asarray(chains_dbm, int)
+    n = c.shape[-1]
+    out = np.empty(c.shape[:-1] + (1 + 2 * n,), np.int8)
+    out[..., 0] = c.max(axis=-1)
+    out[..., 1::2] = c
+    out[..., 2::2] = np.arange(n)
+    return out
 
 
 def dot11(ftype: int, subtype: int, addr1: bytes, addr2: bytes, addr3: bytes, seq: int, body: bytes = b"",
@@ -80,13 +115,12 @@ def dot11(ftype: int, subtype: int, addr1: bytes, addr2: bytes, addr3: bytes, se
     """An 802.11 MAC frame (3-address header, QoS control for QoS subtypes) + body + FCS."""
     fc0 = (subtype << 4) | (ftype << 2)
     fc1 = (0x01 if to_ds else 0) | (0x02 if from_ds else 0) | (0x08 if retry else 0) | (0x10 if pwr_mgt else 0)
-    hdr = struct.pack("<BBH", fc0, fc1, 0x002C if ftype == DATA else 0x013A)
-    hdr += addr1 + addr2 + addr3 + struct.pack("<H", (seq & 0xFFF) << 4)
+    frame = _HDR.pack(fc0, fc1, 0x002C if ftype == DATA else 0x013A, addr1, addr2, addr3, (seq & 0xFFF) << 4)
     if ftype == DATA and subtype & 0x8:
-        hdr += struct.pack("<H", 0x0000 if subtype == QOS_NULL else 0x0006)
-    frame = hdr + body
+        frame += _QOS[subtype == QOS_NULL]
+    frame += body
     if fcs:
-        frame += struct.pack("<I", zlib.crc32(frame) & 0xFFFFFFFF)
+        frame += _FCS.pack(zlib.crc32(frame) & 0xFFFFFFFF)
     return frame
 
 
@@ -101,9 +135,14 @@ RATES_IE = _ie(1, bytes([0x8C, 0x12, 0x98, 0x24, 0xB0, 0x48, 0x60, 0x6C]))
 
 def beacon(bssid: bytes, ssid: str, seq: int, channel: int = 149) -> bytes:
     """The AP's beacon (100 TU): timestamp, interval, capabilities (privacy), SSID, rates, DS channel, RSN."""
-    body = struct.pack("<QHH", 0, 100, 0x0411) + _ie(0, ssid.encode()) + RATES_IE + _ie(3, bytes([channel])) \
-        + RSN_IE
+    body = _BEACON_BODIES.get((ssid, channel))
+    if body is None:
+        body = _BEACON_BODIES[(ssid, channel)] = struct.pack("<QHH", 0, 100, 0x0411) + _ie(0, ssid.encode()) \
+            + RATES_IE + _ie(3, bytes([channel])) + RSN_IE
     return dot11(MGMT, BEACON, BROADCAST, bssid, bssid, seq, body)
+
+
+_BEACON_BODIES: dict[tuple[str, int], bytes] = {}
 
 
 def probe_request(sa: bytes, ssid: str, seq: int) -> bytes:

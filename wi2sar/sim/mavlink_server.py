@@ -120,12 +120,18 @@ class VehicleServer:
         return self.vehicle.t_s
 
     def advance(self, dt_s: float) -> None:
-        """Lock-step: run the vehicle dt_s of virtual time (physics steps + MAVLink in/out)."""
+        """Lock-step: run the vehicle dt_s of virtual time (physics steps + MAVLink in/out).
+
+        Streamed messages fall due on the physics steps but go out at the last step of the call: the caller
+        owns the clock and reads telemetry only between calls, so a stream sample from inside the window
+        would be superseded unread (at most one message per stream per call; one step per call is the
+        autopilot's own cadence, as when the link waits on :meth:`pump`)."""
         with self.lock:
             end = self.vehicle.t_s + dt_s - 1e-9
             self._poll()
             while self.vehicle.t_s < end:
-                self._tick(min(self.dt_s, end - self.vehicle.t_s + 1e-9))
+                step = min(self.dt_s, end - self.vehicle.t_s + 1e-9)
+                self._tick(step, streams=self.vehicle.t_s + step >= end)
 
     def pump(self) -> None:
         """One physics step (the link calls this while it waits, in lock-step)."""
@@ -271,7 +277,7 @@ class VehicleServer:
         self.mav.send(msg)
 
     # ---------------------------------------------------------------- outbound
-    def _tick(self, dt_s: float) -> None:
+    def _tick(self, dt_s: float, streams: bool = True) -> None:
         v = self.vehicle
         v.step(dt_s)
         t = v.t_s
@@ -281,8 +287,8 @@ class VehicleServer:
         if t >= self.next_heartbeat_s:
             self.next_heartbeat_s = t + 1.0
             self.send(self._heartbeat())
-        for mid, iv in self.intervals_s.items():
-            if t >= self.next_due_s.get(mid, 0.0):
+        for mid, iv in self.intervals_s.items() if streams else ():
+            if t >= self.next_due_s.get(mid, 0.0) - 1e-6:  # due (within float error of the summed steps)
                 self.next_due_s[mid] = max(self.next_due_s.get(mid, 0.0) + iv, t)
                 m = self._message(mid)
                 if m is not None:

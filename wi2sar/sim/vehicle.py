@@ -104,6 +104,7 @@ class SimVehicle:
 
     def __post_init__(self) -> None:
         self.frame = LocalFrame(self.home_lat_deg, self.home_lon_deg, self.home_alt_m)
+        self._ne_cache: dict[tuple[float, float, float], tuple[float, float]] = {}
         self.t_s = 0.0
         self.pos = np.zeros(3)
         self.vel = np.zeros(3)
@@ -474,7 +475,9 @@ class SimVehicle:
                 return self._goto(np.array([self.pos[0], self.pos[1], -alt]), self.speed_ms)
             if item.command == CMD_NAV_WAYPOINT:
                 target = self._item_ned(item)
-                if np.linalg.norm(target - self.pos) <= p.wp_radius_m:
+                dx, dy, dz = (float(target[0] - self.pos[0]), float(target[1] - self.pos[1]),
+                              float(target[2] - self.pos[2]))
+                if math.sqrt(dx * dx + dy * dy + dz * dz) <= p.wp_radius_m:
                     if self.hold_until_s is None:
                         self.hold_until_s = self.t_s + max(0.0, item.params[0])
                     if self.t_s >= self.hold_until_s:
@@ -512,8 +515,13 @@ class SimVehicle:
     def _item_ned(self, item: MissionCmd) -> np.ndarray:
         if item.lat_deg == 0.0 and item.lon_deg == 0.0:  # "here"
             n, e = self.pos[0], self.pos[1]
-        else:
-            n, e, _ = self.frame.to_ned(item.lat_deg, item.lon_deg, self.home_alt_m)
+        else:  # the projection of a mission item is evaluated every physics step: cached per (lat, lon)
+            key = (item.lat_deg, item.lon_deg, self.home_alt_m)
+            ne = self._ne_cache.get(key)
+            if ne is None:
+                n, e, _ = self.frame.to_ned(item.lat_deg, item.lon_deg, self.home_alt_m)
+                ne = self._ne_cache[key] = (float(n), float(e))
+            n, e = ne
         return np.array([n, e, -self._item_rel_alt(item)])
 
     def _landing_detector(self, dt_s: float) -> None:
@@ -546,7 +554,7 @@ class SimVehicle:
             math.atan2(self.vel[1], self.vel[0]) if speed_h > 1.0 else self.yaw)
         err = (want - self.yaw + math.pi) % (2 * math.pi) - math.pi
         max_step = math.radians(p.yaw_rate_dps) * dt_s
-        dyaw = float(np.clip(err, -max_step, max_step))
+        dyaw = min(max(float(err), -max_step), max_step)
         self.yaw = (self.yaw + dyaw) % (2 * math.pi)
         if self.landed:
             R = _rotation_from_thrust((0.0, 0.0, -G_MS2), self.yaw)
@@ -562,9 +570,15 @@ class SimVehicle:
             if h > lim > 0:
                 tx, ty = tx * lim / h, ty * lim / h
             R = _rotation_from_thrust((tx, ty, tz), self.yaw)
-        # body rates (small-angle from the rotation change)
-        dR = self.R.T @ R
-        self.rates = np.array([dR[2, 1] - dR[1, 2], dR[0, 2] - dR[2, 0], dR[1, 0] - dR[0, 1]]) / (2 * max(dt_s, 1e-6))
+        # body rates (small-angle from the rotation change): the antisymmetric part of R_old^T R
+        a, b = self.R.tolist(), R.tolist()
+        d21 = a[0][2] * b[0][1] + a[1][2] * b[1][1] + a[2][2] * b[2][1]
+        d12 = a[0][1] * b[0][2] + a[1][1] * b[1][2] + a[2][1] * b[2][2]
+        d02 = a[0][0] * b[0][2] + a[1][0] * b[1][2] + a[2][0] * b[2][2]
+        d20 = a[0][2] * b[0][0] + a[1][2] * b[1][0] + a[2][2] * b[2][0]
+        d10 = a[0][1] * b[0][0] + a[1][1] * b[1][0] + a[2][1] * b[2][0]
+        d01 = a[0][0] * b[0][1] + a[1][0] * b[1][1] + a[2][0] * b[2][1]
+        self.rates = np.array([d21 - d12, d02 - d20, d10 - d01]) / (2 * max(dt_s, 1e-6))
         self.R = R
 
     # ------------------------------------------------------------------ truth

@@ -45,6 +45,11 @@ def nic_groups(layout) -> dict[str, list[int]]:
     return {k: [i for _, i in sorted(v)] for k, v in groups.items()}
 
 
+def draw_packets_for(world: RadioWorld, n_packets: int) -> ch.PacketDraws:
+    """A world's receiver randomness for ``n_packets`` packets (its Rician factors, antennas and NICs)."""
+    return ch.draw_packets(world.rng, world._k_values, world.layout.n, world._n_chains, n_packets)
+
+
 def nic_mac(k: int) -> bytes:
     """BSSID of the k-th NIC's AP (locally administered, stable)."""
     return bytes([0x02, 0x57, 0x32, 0x53, 0x41, 0x10 + k])
@@ -64,7 +69,12 @@ class RadioWorld:
         self.freq_mhz = int(round(scenario.radio.freq_hz / 1e6))
         self.pose = Pose(np.zeros(3), np.eye(3))
         self.emit_beacons = True
-        self._cache: dict = {}
+        self.block = 8  # packets drawn at once per station due to transmit in a step (4x when one runs out)
+        self.pool_packets = 2048  # receiver randomness drawn at once (packets)
+        self._link: tuple | None = None
+        self._blocks: list | None = None
+        self._pool: ch.PacketDraws | None = None
+        self._pool_next = 0
         self.faulty_nics = any(f.kind == "nic-silent" for f in scenario.faults)
         self.out: list[Capture] = []
         self.counters = {"tx": 0, "captured": 0, "malformed_injected": 0, "silent_nic_drops": 0}
@@ -89,6 +99,35 @@ class RadioWorld:
                 self._add(Station(f"{b.name}-{k}", random_mac(self.rng), self._pos(e, n, b.height_m),
                                   b.tx_power_dbm, b.power_mode, b.ssid, None, self._canopy(e, n), [], False,
                                   np.random.default_rng(self.rng.integers(2**63))), half)
+        self._index_stations()
+
+    def _index_stations(self) -> None:
+        """Arrays of the stations (S,) and of the NIC/chain map (G, C) for the vectorized channel."""
+        for k, st in enumerate(self.stations):
+            st._k = k
+        r = self.sc.radio
+        self._pos_ned = np.array([st.pos_ned for st in self.stations], float).reshape(-1, 3)
+        self._tx_dbm = np.array([st.tx_power_dbm for st in self.stations], float)
+        self._canopy_m = np.array([st.canopy_m for st in self.stations], float)
+        k_db = [r.rician_k_db if c <= 0 else r.foliage_k_db for c in self._canopy_m]
+        self._k_values = sorted(set(k_db))
+        self._k_index = np.array([self._k_values.index(k) for k in k_db], int)
+        self._pool = None
+        f0 = self.shadow[0] if self.shadow else ch.ShadowField(np.random.default_rng(0), 0.0, 1.0, 1.0)
+        self._shadow_grid = np.stack([f.grid for f in self.shadow]) if self.shadow else np.zeros((0, 3, 3))
+        self._shadow_origin, self._shadow_cell = f0.origin_m, f0.cell_m
+        groups = list(self.groups.values())
+        c = max(len(g) for g in groups)
+        self._chain_idx = np.array([g + [g[0]] * (c - len(g)) for g in groups], int)  # (G, C), padded
+        self._n_chains = np.array([len(g) for g in groups], int)
+        self._n_chains_list = self._n_chains.tolist()
+        self._bssid_list = [self.bssids[n] for n in self.nic_ids]
+        self._tail_size = 1 + 2 * c  # signal fields of the widest NIC; NIC j uses its first 1 + 2 n_j
+        self._rt = [(*F.radiotap_prefix(n), 1 + 2 * n) for n in self._n_chains_list]
+        self._rt_echo = (*F.radiotap_prefix(0), 0)
+        self._due = [True] * len(self.stations)
+        self._chan_flags = F.channel_flags(self.freq_mhz)
+        self._arange = np.arange(max(self.pool_packets, 4 * self.block * max(len(self.stations), 1)))
 
     # -- construction helpers ----------------------------------------------------------------------------
     def _pos(self, east_m: float, north_m: float, height_m: float) -> np.ndarray:
@@ -107,67 +146,100 @@ class RadioWorld:
         self.shadow.append(ch.ShadowField(self.rng, r.shadowing_sigma_db, r.shadowing_corr_m, half))
 
     # -- the channel -------------------------------------------------------------------------------------
-    def _link_db(self, st: Station) -> tuple[np.ndarray, float]:
-        """Per-antenna large-scale RSS (N,) at the drone (no fading) and the slant distance (cached per step:
-        the pose is constant within a step)."""
-        k = self.stations.index(st) if not hasattr(st, "_k") else st._k
-        hit = self._cache.get(k)
-        if hit is not None:
-            return hit
-        rel = st.pos_ned - self.pose.pos_ned
-        dist = float(np.linalg.norm(rel))
-        u_world = rel / max(dist, 1e-6)
-        u_body = self.pose.rotation.T @ u_world
-        rss = ch.mean_rss_dbm(st.tx_power_dbm, rel, self.sc.radio.freq_hz, st.canopy_m, self.params)
-        rss = rss + self.shadow[k](self.pose.pos_ned[0], self.pose.pos_ned[1])
-        out = (rss + self.beam.gains_db(u_body[None])[0] + self.gain_error_db, dist)
-        self._cache[k] = out
-        return out
+    def _links(self) -> tuple[np.ndarray, list[float], list[int]]:
+        """Per-antenna large-scale RSS (S, N) of every station at the drone (no fading), its best antenna (S,)
+        and the NIC that hears each station best (S,): one vectorized evaluation per step (the pose is constant
+        within a step)."""
+        if self._link is None:
+            pos = self.pose.pos_ned
+            shadow = ch.shadow_db(self._shadow_grid, self._shadow_origin, self._shadow_cell, pos[0], pos[1])
+            base = ch.link_budget_dbm(self._tx_dbm, self._pos_ned - pos, self.pose.rotation, self.sc.radio.freq_hz,
+                                      self._canopy_m, shadow, self.beam, self.gain_error_db, self.params)
+            per_nic = base[:, self._chain_idx].max(axis=-1)  # (S, G); padding repeats a chain of the NIC
+            self._link = (base, base.max(axis=1).tolist(), per_nic.argmax(axis=1).tolist())
+        return self._link
+
+    def _attempt(self, k: int) -> tuple[list, bytes, list, int]:
+        """The next packet outcome of station k in this step, as (decoded flags, radiotap signal tails,
+        capture time offsets, offset o): NIC j's entries are decoded[o + j], tails[(o + j) * L:][:L_j],
+        t_off[o + j]. Outcomes are computed at the step's first packet for a block of packets of every
+        station due to transmit (fading and receiver draws are i.i.d. per packet given the step's link
+        budget), and again for a station whose block runs out."""
+        blocks = self._blocks
+        if blocks is None:
+            due = [k for k, d in enumerate(self._due) if d]
+            blocks = self._blocks = [None] * len(self.stations)
+            for i, blk in zip(due, self._receive(due, self.block), strict=True):
+                blocks[i] = blk
+        blk = blocks[k]
+        if blk is None or blk[4] >= blk[5]:
+            blk = blocks[k] = self._receive([k], 4 * self.block)[0]
+        m = blk[4]
+        blk[4] = m + 1
+        return blk[0], blk[1], blk[2], blk[3] + m * len(self.nic_ids)
+
+    def _receive(self, ks: list[int], m: int) -> list[list]:
+        """Receiver outcomes of m packets of each station in ks: per station [decoded (flat list), signal
+        tails (bytes), t_off_s (flat list), first offset, next packet, m], flat over (n, m, G) in C order."""
+        n = len(ks)
+        rows = n * m
+        pool, c = self._pool, self._pool_next
+        if pool is None or c + rows > pool.t_off_s.shape[0]:
+            pool, c = draw_packets_for(self, max(self.pool_packets, rows)), 0
+            self._pool = pool
+        self._pool_next = c + rows
+        sl = slice(c, c + rows)
+        fade = pool.fade_db[self._k_index[ks][:, None], c + self._arange[:rows].reshape(n, m)]  # (n, m, N)
+        g = len(self.nic_ids)
+        r = self.sc.radio
+        dec, q = ch.receive(self._links()[0][ks][:, None, :] + fade, self._chain_idx,
+                            pool.decode_logit[sl].reshape(n, m, g), pool.drop[sl].reshape(n, m, g, -1),
+                            r.sensitivity_dbm, self.params.per_width_db, r.noise_floor_dbm, r.quant_db)
+        dec, toff = dec.ravel().tolist(), pool.t_off_s[sl].ravel().tolist()
+        tails = F.signal_tails(q).tobytes()
+        return [[dec, tails, toff, i * m * g, 0, m] for i in range(n)]
 
     def antenna_rss_dbm(self, st: Station) -> np.ndarray:
         """One packet's true per-antenna RSS (N,) dBm, with Rician fading."""
-        base, _ = self._link_db(st)
+        base = self._links()[0][st._k]
         k_db = self.sc.radio.rician_k_db if st.canopy_m <= 0 else self.sc.radio.foliage_k_db
         return base + ch.rician_db(self.rng, k_db, base.shape)
 
-    def uplink(self, st: Station, t_s: float, mpdu: bytes, ack: bool = True) -> bool:
-        """Transmit one MPDU from ``st``: every NIC may capture it; returns whether the serving AP decoded it."""
+    def uplink(self, st: Station, t_s: float, mpdu, ack: bool = True) -> bool:
+        """Transmit one MPDU from ``st`` (bytes, or a zero-argument maker called only if a NIC captures it):
+        every NIC may capture it; returns whether the serving AP decoded it (and ``ack``)."""
         self.counters["tx"] += 1
-        r = self.sc.radio
-        sens, width, floor, quant = r.sensitivity_dbm, self.params.per_width_db, r.noise_floor_dbm, r.quant_db
-        rss = self.antenna_rss_dbm(st).tolist()
+        decoded, tails, toff, o = self._attempt(st._k)
         served = False
         serving = st.bssid if st.state == "connected" else None
-        draws = self.rng.random(3 * len(self.groups)).tolist()
-        for j, (nic, idx) in enumerate(self.groups.items()):
-            chains = [rss[i] for i in idx]
-            x = (max(chains) - sens) / width
-            if draws[3 * j] >= 1.0 / (1.0 + math.exp(-min(max(x, -60.0), 60.0))):
+        data = None
+        size = self._tail_size
+        for j, nic in enumerate(self.nic_ids):
+            if not decoded[o + j]:
                 continue
             if self.faulty_nics and self._nic_silent(nic, t_s):
                 self.counters["silent_nic_drops"] += 1
                 continue
-            q = [ch.MISSING_DBM if c < floor else int(min(max(round(c / quant) * quant, -127), 0)) for c in chains]
-            if draws[3 * j + 1] < 0.15:  # iwlwifi sometimes reports only one chain
-                q[int(draws[3 * j + 2] * len(q))] = ch.MISSING_DBM
-            t = t_s + 0.0001 + 0.0019 * draws[3 * j + 2]
-            self._emit(nic, t, F.radiotap(int(t * 1e6), self.freq_mhz, q) + mpdu)
-            if serving is None or serving == self.bssids[nic]:
+            if data is None:
+                data = mpdu() if callable(mpdu) else mpdu
+            t = t_s + toff[o + j]
+            head, pre, n = self._rt[j]
+            self.counters["captured"] += 1
+            self.out.append(Capture(nic, t, head + pre.pack(int(t * 1e6), 0x10, self.freq_mhz, self._chan_flags)
+                                    + tails[(o + j) * size:(o + j) * size + n] + data))
+            if serving is None or serving == self._bssid_list[j]:
                 served = True
         return served and ack
 
     def downlink_ok(self, st: Station, t_s: float) -> bool:
         """Does the station hear the drone's APs (beacons/probe responses) now? Reciprocal link budget."""
-        base, _ = self._link_db(st)
-        best = float(np.max(base)) - st.tx_power_dbm + self.sc.drone.ap_tx_power_dbm
-        return bool(self.rng.random() < ch.decode_prob(best, self.sc.radio.sensitivity_dbm + 2.0,
-                                                       self.params.per_width_db))
+        best = self._links()[1][st._k] - st.tx_power_dbm + self.sc.drone.ap_tx_power_dbm
+        x = (best - (self.sc.radio.sensitivity_dbm + 2.0)) / self.params.per_width_db
+        return self.rng.random() < 1.0 / (1.0 + math.exp(-min(max(x, -60.0), 60.0)))
 
     def serving_bssid(self, st: Station, t_s: float) -> bytes:
         """The station joins the AP it hears best (the NIC whose chains receive it strongest)."""
-        base, _ = self._link_db(st)
-        best = max(self.groups, key=lambda n: float(np.max(base[self.groups[n]])))
-        return self.bssids[best]
+        return self._bssid_list[self._links()[2][st._k]]
 
     def ap_echo(self, st: Station, t_s: float, bssid: bytes, payload: bytes) -> None:
         """An AP's own downlink EAPOL frame, seen on its NIC's monitor without signal fields."""
@@ -202,22 +274,25 @@ class RadioWorld:
         period = 0.1024
         k0, k1 = int(np.ceil(t0 / period)), int(np.ceil(t1 / period))
         ssid = self.sc.networks[0].ssid
+        head, pre, _ = self._rt_echo
         for j, nic in enumerate(self.nic_ids):
             for k in range(k0, k1):
                 t = k * period + 1e-4 * j
-                if self._nic_silent(nic, t):
+                if self.faulty_nics and self._nic_silent(nic, t):
                     continue
-                self._emit(nic, t, F.radiotap(int(t * 1e6), self.freq_mhz, [])
-                           + F.beacon(self.bssids[nic], ssid, k & 0xFFF, self.sc.radio.channel))
+                self._emit(nic, t, head + pre.pack(int(t * 1e6), 0x10, self.freq_mhz, self._chan_flags)
+                           + F.beacon(self._bssid_list[j], ssid, k & 0xFFF, self.sc.radio.channel))
 
     # -- the clock ---------------------------------------------------------------------------------------
     def step(self, t0_s: float, t1_s: float, pose: Pose) -> list[Capture]:
         """Advance every station over [t0, t1) with the drone at ``pose``; captures sorted by time."""
         self.pose = pose
         self.out = []
-        self._cache = {}
-        for k, st in enumerate(self.stations):
-            st._k = k
+        self._link, self._blocks = None, None
+        if len(self.stations) != len(self._tx_dbm):
+            self._index_stations()
+        self._due = [st.due(t1_s) for st in self.stations]
+        for st in self.stations:
             st.advance(t0_s, t1_s, self)
         self._inject_malformed(t0_s, t1_s)
         if self.emit_beacons:
