@@ -1,11 +1,13 @@
 """Acceptance study of the mission simulator: the paper's scenarios over many seeds, and channel fidelity.
 
-    python design/mission_study.py run --scenario paper-forest-trial --runs 20 [--seed0 0]   # resumable
+    python design/mission_study.py run --scenario paper-forest-trial --runs 20 [--seed0 0] [--store DIR]
     python design/mission_study.py fidelity                # simulated vs real estimator PR on the artifact flights
-    python design/mission_study.py report                  # design/mission_study.json + design/mission_study.png
+    python design/mission_study.py report [--baseline DIR]  # design/mission_study.json/.png/.md
 
-Each run is a full ``wi2sar mission`` (frame bytes through the runtime, estimator, MAVLink vehicle); results
-are stored one JSON per seed under design/mission_study/ so the runs can be done in several sittings.
+Each run is a full mission through the engine of ``wi2sar simulate`` (``wi2sar.sim.montecarlo.run_many``: frame
+bytes through the runtime, estimator, MAVLink vehicle); results are stored one JSON per seed under
+design/mission_study/ (or ``--store``) so the runs can be done in several sittings (resumable). ``report
+--baseline DIR`` puts a store of an earlier code version beside the current one in the .md table.
 Paper figures (MobiCom '26, Sec. 6): large area -- all five phones discovered within 13.5 min, mean
 discovery latency 39.8 s; forest trial -- first contact 115 s, located at 224 s, 5 m error.
 """
@@ -34,17 +36,17 @@ def cmd_run(args) -> None:
 
     from tqdm import tqdm
 
-    from wi2sar.mission.loop import run_mission
-    from wi2sar.sim.scenario import load_scenario
+    from wi2sar.sim.montecarlo import run_many
 
-    sc = load_scenario(ROOT / "design" / "scenarios" / f"{args.scenario}.toml")
-    STORE.mkdir(parents=True, exist_ok=True)
+    source = str(ROOT / "design" / "scenarios" / f"{args.scenario}.toml")
+    store = Path(args.store) if args.store else STORE
+    store.mkdir(parents=True, exist_ok=True)
     for seed in tqdm(range(args.seed0, args.seed0 + args.runs), desc=args.scenario, file=sys.stderr):
-        path = STORE / f"{args.scenario}-seed{seed:04d}.json"
+        path = store / f"{args.scenario}-seed{seed:04d}.json"
         if path.is_file():
             continue
-        with tempfile.TemporaryDirectory() as out:
-            r = run_mission(sc, out, seed=seed, progress=False, write_pictures=False)
+        with tempfile.TemporaryDirectory() as tmp:
+            (r,) = run_many(source, 1, seed, args.logs or tmp, jobs=1, progress=False)
         r.pop("out", None)
         path.write_text(json.dumps(r) + "\n")
 
@@ -74,26 +76,147 @@ def cmd_fidelity(args) -> None:
     print(json.dumps({k: v for k, v in out.items() if k != "simulated"} | {"simulated_median_pr": med}, indent=1))
 
 
+def _load(store: Path, name: str) -> list[dict]:
+    return [json.loads(p.read_text()) for p in sorted(store.glob(f"{name}-seed*.json"))]
+
+
+def _q(x: list[float]) -> tuple[float | None, float | None]:
+    """(median, 90th percentile) of the finite values, None when there are none."""
+    import numpy as np
+
+    a = np.array([v for v in x if v is not None and np.isfinite(v)], float)
+    return (None, None) if a.size == 0 else (round(float(np.median(a)), 1), round(float(np.percentile(a, 90)), 1))
+
+
+def outcomes(name: str, runs: list[dict]) -> dict:
+    """The issue's figures for one scenario: per-run outcomes as (median, p90) pairs and counts."""
+    if name == "paper-large-area":
+        every = [max(x["proven_s"] if x["proven"] else float("inf") for x in r["targets"] if x["victim"])
+                 for r in runs]
+        lat = [x["discovery_latency_s"] for r in runs for x in r["targets"] if x["discovery_latency_s"] is not None]
+        return {"runs": len(runs), "all_five_within_13_5_min": sum(t <= 13.5 * 60 for t in every),
+                "all_five_s": _q(every), "discovery_latency_s": _q(lat),
+                "mean_discovery_latency_s": round(sum(lat) / max(len(lat), 1), 1)}
+    tg = [r["targets"][0] for r in runs]
+    err = [x["error_m"] for x in tg if x["error_m"] is not None]
+    return {"runs": len(runs), "first_contact_s": _q([x["proven_s"] for x in tg]),
+            "located_count": sum(x["located_s"] is not None for x in tg),
+            "located_s": _q([x["located_s"] for x in tg]),
+            "located_s_all_runs": _q([x["located_s"] if x["located_s"] is not None else float(r["sim_seconds"])
+                                      for x, r in zip(tg, runs, strict=True)]),
+            "located_within_10_m_s": _q([x["located_s"] if x["located_s"] is not None and x["error_m"] <= 10.0
+                                         else 900.0 for x in tg]),  # the scenario's duration_s
+            "error_m": _q(err), "error_over_15_m": sum(e > 15.0 for e in err)}
+
+
+def _cell(v) -> str:
+    if isinstance(v, (tuple, list)):
+        return " / ".join("-" if x is None else f"{x:g}" for x in v)
+    return f"{v:g}" if isinstance(v, float) else str(v)
+
+
+ROWS = {"paper-large-area": [("all five found within 13.5 min (runs)", "all_five_within_13_5_min", "yes (1 flight)"),
+                             ("time to all five, s (median / p90)", "all_five_s", "<= 810"),
+                             ("mean discovery latency, s", "mean_discovery_latency_s", "39.8"),
+                             ("discovery latency, s (median / p90)", "discovery_latency_s", "-")],
+        "paper-forest-trial": [("first contact, s (median / p90)", "first_contact_s", "115"),
+                               ("located within 900 s (runs)", "located_count", "yes (1 trial)"),
+                               ("located at, s (median / p90 of located runs)", "located_s", "224"),
+                               ("located at, s (median / p90, unlocated = 900)", "located_s_all_runs", "-"),
+                               ("located within 10 m at, s (median / p90; otherwise 900)",
+                                "located_within_10_m_s", "224"),
+                               ("error, m (median / p90)", "error_m", "5"),
+                               ("located more than 15 m off (runs)", "error_over_15_m", "-")]}
+
+
+NOTES = """"before" for the forest is the code before these changes on the same radio world and loop (an A/B of the
+guidance/fusion files only). "before" for the large area is an earlier run (06:57 UTC, older radio world): that
+flight is unguided (`guided = false`), so nothing below touches it (seeds 0 and 1 re-run with the before code on
+today's radio world give the very same discovery times as after); its before/after differences come from the
+radio-world changes made in between.
+
+## Why (diagnosis, forest, 20 seeds of the code before)
+
+- **First contact** is the survey geometry, not the radio: the plan starts at the south-west corner, 196 m from
+  the phone; the drone is first within 100 m of it at 120 s and within 80 m at 132 s, and first contact comes at
+  a median 68 m horizontal (p10 58 m, p90 104 m) -- the trial's first packet came from 74 m too -- after the idle
+  phone's next scan (36 s median interval). In the trial the takeoff point was 116 m from the phone (artifact
+  fig12c, `distance_from_takeoff` over the phone), 80 m (40 s at 2 m/s) closer than this scenario's start; the
+  scenario keeps the plan's corner start (the phone's position is unknown to a planner), so first contact stays
+  ~30 s behind the paper's 115 s; guidance cannot change it (identical before and after). The mission clock
+  starts after takeoff (63 s of climb to 40 m are not counted).
+- **False stops**: at 45-150 m the single snapshot estimates scatter (bearing error median 44 deg at 60-80 m), and
+  the old fusion (a vMF product read through its posterior mean) averaged scattered bearings toward straight
+  down: fused depression median 64-65 deg at 45-150 m (truth 21-29 deg), >= 80 deg on 8-12 % of the ticks -- as
+  often as 5-10 m from the phone (9 %) -- with a "quality" of 0.97-0.98 everywhere. Three such ticks in a row
+  stopped seed 0 58 m and seed 16 47 m from the phone.
+- **Not located in 900 s**: hovering ("no estimate") where the link was lost until `lost` (60 s), then the survey
+  resumes from its first waypoint (the mission link never streams MISSION_CURRENT, so the resume item is always
+  the first one) -- about 250 s per loss; and circling the phone 5-10 m out (the fused bearing lagged the true one
+  by ~50 deg with the filter's 60-m motion term) without three readings >= 80 deg (the estimator reads a median
+  75 deg overhead).
+- **Proximity is in the RSS**: the best-chain RSS level (median over 8 s) is -71 dBm within 5 m (p10 -76) and
+  -83..-87 dBm at 45-150 m (p90 -78..-80): the link tells near from far where the direction cannot.
+
+## What changed
+
+- `wi2sar.doa.fusion`: `robust_loglik` (vMF mixed with a flat outlier floor) and `mode_direction` (mean of the
+  30-deg cap around the posterior mode, and its mass as quality). Re-fusing the old runs' snapshots offline: at
+  45-150 m the fused depression median drops to 49-55 deg (>= 80 deg on 3-5 % of ticks), the bearing error
+  median from 23/36/53 deg to 17/25/16 deg (45-60/60-80/80-150 m), and quality 0.50-0.76 instead of 0.98.
+- `wi2sar.mission.estimation.Fusion`: the robust fusion, motion term at 25 m range (not 60 m), and per target the
+  window's median best-chain RSS, consistency and steepness carried on each fused estimate.
+- `wi2sar.flight.guidance.guidance_step` (all new behaviour off by default): a high depression counts only with a
+  near link (>= sensitivity + 15 dB and within 12 dB of the approach's peak); stop on 3 of the last 5 readings and
+  report the mean of their ground points; descend only with the link >= sensitivity + 12 dB; when the link falls
+  10 dB off its peak > 15 m from where the peak was heard, fly back there; silent spells are flown (back to the
+  peak point, or on along the bearing for 10 s) instead of hovered; a dwell stop at the centroid of 20 near,
+  >= 70-deg readings within 60 s (circling the phone). `wi2sar.mission.guide` sets these from the scenario.
+"""
+
+
+def write_markdown(after: dict, before: dict) -> str:
+    lines = ["# Mission study: the paper's two trials over many seeds", "",
+             "Generated by `python design/mission_study.py report --baseline DIR` from the per-seed results in",
+             "`design/mission_study/` (after) and the baseline store (before); every run is a full simulated mission",
+             "through `wi2sar.sim.montecarlo.run_many` (the engine of `wi2sar simulate`), seeds 0..N-1.", ""]
+    for name, rows in ROWS.items():
+        if name not in after:
+            continue
+        a, b = after[name], before.get(name)
+        lines += [f"## {name} ({a['runs']} seeds)", "",
+                  "| figure | paper | before | after |", "|---|---|---|---|"]
+        for label, key, paper in rows:
+            lines.append(f"| {label} | {paper} | {_cell(b[key]) if b else '-'} | {_cell(a[key])} |")
+        lines.append("")
+    return "\n".join(lines) + "\n" + NOTES
+
+
 def cmd_report(args) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
     from wi2sar.sim.montecarlo import summarize
 
+    base = Path(args.baseline) if args.baseline else None
     report = {}
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    after, before = {}, {}
+    fig, axes = plt.subplots(1, 4, figsize=(18, 4))
     for name in PAPER:
-        runs = [json.loads(p.read_text()) for p in sorted(STORE.glob(f"{name}-seed*.json"))]
+        runs = _load(STORE, name)
         if not runs:
             continue
         s = summarize(runs)
         s["paper"] = PAPER[name]
+        after[name] = s["outcomes"] = outcomes(name, runs)
+        if base is not None and _load(base, name):
+            before[name] = s["baseline_outcomes"] = outcomes(name, _load(base, name))
         report[name] = s
     if (STORE / "fidelity.json").is_file():
         f = json.loads((STORE / "fidelity.json").read_text())
         report["fidelity"] = {"real_median_pr": f["real"]["median_pr"], "simulated_median_pr":
                               f["simulated"]["median_pr"], "difference": f["difference"]}
-    la = [json.loads(p.read_text()) for p in sorted(STORE.glob("paper-large-area-seed*.json"))]
+    la = _load(STORE, "paper-large-area")
     if la:
         t = [max(x["proven_s"] or np.inf for x in r["targets"] if x["victim"]) for r in la]
         lat = [x["discovery_latency_s"] for r in la for x in r["targets"] if x["discovery_latency_s"] is not None]
@@ -105,21 +228,30 @@ def cmd_report(args) -> None:
         axes[1].axvline(39.8, color="r", ls="--", label="paper mean: 39.8 s")
         axes[1].set(xlabel="discovery latency (s)", title="large area: in range -> proven")
         axes[1].legend(fontsize=8)
-    fo = [json.loads(p.read_text()) for p in sorted(STORE.glob("paper-forest-trial-seed*.json"))]
-    if fo:
+    for store, ls, tag in ((STORE, "-", "after"), (base, ":", "before")):
+        fo = _load(store, "paper-forest-trial") if store is not None else []
+        if not fo:
+            continue
         tg = [r["targets"][0] for r in fo]
-        axes[2].ecdf([x["proven_s"] for x in tg if x["proven_s"] is not None], label="first contact")
-        axes[2].ecdf([x["located_s"] for x in tg if x["located_s"] is not None], label="located")
-        for v, c in ((115, "C0"), (224, "C1")):
-            axes[2].axvline(v, color=c, ls="--")
+        loc = [x["located_s"] if x["located_s"] is not None else np.inf for x in tg]
+        axes[2].ecdf([x["proven_s"] for x in tg if x["proven_s"] is not None], ls=ls, color="C0",
+                     label=f"first contact ({tag})")
+        axes[2].ecdf(loc, ls=ls, color="C1", label=f"located ({tag}: {sum(np.isfinite(loc))}/{len(tg)})")
         errs = [x["error_m"] for x in tg if x["error_m"] is not None]
-        axes[2].set(xlabel="mission time (s)", title=f"forest ({len(fo)} runs): error median "
-                    f"{np.median(errs):.1f} m (paper 5 m)")
-        axes[2].legend(fontsize=8)
+        axes[3].ecdf(errs, ls=ls, color="C2", label=f"{tag}: median {np.median(errs):.1f} m, p90 "
+                     f"{np.percentile(errs, 90):.1f} m")
+    for v, c in ((115, "C0"), (224, "C1")):
+        axes[2].axvline(v, color=c, ls="--", lw=0.8)
+    axes[2].set(xlabel="mission time (s)", title="forest: paper 115 s / 224 s (dashed)", xlim=(0, 900))
+    axes[2].legend(fontsize=8)
+    axes[3].axvline(5.0, color="r", ls="--", lw=0.8, label="paper: 5 m")
+    axes[3].set(xlabel="localization error (m)", title="forest: error of the located runs", xlim=(0, 40))
+    axes[3].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(ROOT / "design" / "mission_study.png", dpi=110)
     (ROOT / "design" / "mission_study.json").write_text(json.dumps(report, indent=1) + "\n")
-    print(json.dumps(report, indent=1))
+    (ROOT / "design" / "mission_study.md").write_text(write_markdown(after, before))
+    print(write_markdown(after, before))
 
 
 def main() -> None:
@@ -129,9 +261,12 @@ def main() -> None:
     r.add_argument("--scenario", required=True, choices=sorted(PAPER))
     r.add_argument("--runs", type=int, default=20)
     r.add_argument("--seed0", type=int, default=0)
+    r.add_argument("--store", help="folder for the per-seed JSON (default design/mission_study/)")
+    r.add_argument("--logs", help="keep each mission's logs under this folder (default: discarded)")
     f = sub.add_parser("fidelity")
     f.add_argument("--seeds", type=int, default=5)
-    sub.add_parser("report")
+    rp = sub.add_parser("report")
+    rp.add_argument("--baseline", help="store of an earlier code version, shown as 'before' in the .md table")
     args = ap.parse_args()
     {"run": cmd_run, "fidelity": cmd_fidelity, "report": cmd_report}[args.cmd](args)
 

@@ -117,3 +117,124 @@ def test_closed_loop_on_the_double_locates_and_reports_to_gcs():
         assert d.server.received.get("NAMED_VALUE_FLOAT", 0) == 4
     finally:
         d.close()
+
+
+# proximity from the link: the mission's parameters (wi2sar.mission.guide) for a -92 dBm sensitivity
+LINK = GuidanceParams(final_alt_m=25.0, stop_depression_deg=80.0, stop_count=3, stop_window=5, near_rss_dbm=-77.0,
+                      near_below_peak_db=6.0, descend_rss_dbm=-80.0, min_quality=0.6)
+
+
+def test_far_target_with_noisy_high_depression_and_a_weak_link_never_stops():
+    """60 m out the fused estimates read 80-88 deg (scattered bearings averaged toward straight down) while the
+    link is at -86 dBm: no stop, no descent; the same readings with an overhead-strong link do stop."""
+    rng = np.random.default_rng(5)
+    vs = VehicleState(0.0, (0.0, 0.0, -25.0))
+    st = GuidanceState.initial()
+    for k in range(60):
+        est = Estimate(rng.uniform(0, 2 * math.pi), math.radians(rng.uniform(80.0, 88.0)), 0.9, k * 1.0,
+                       -86.0 + rng.normal(0, 1.5))
+        st, cmd = guidance_step(st, est, vs._replace(t_s=k * 1.0), LINK)
+        assert cmd.kind != "located"
+    st = GuidanceState.initial()
+    for k in range(60):
+        est = Estimate(rng.uniform(0, 2 * math.pi), math.radians(rng.uniform(80.0, 88.0)), 0.9, k * 1.0,
+                       -70.0 + rng.normal(0, 1.5))
+        st, cmd = guidance_step(st, est, vs._replace(t_s=k * 1.0), LINK)
+        if cmd.kind == "located":
+            break
+    assert cmd.kind == "located" and k == 2  # three high readings with a near link
+    assert cmd.uncertainty_m == pytest.approx(25.0 / math.tan(math.radians(80.0)))
+
+
+def test_link_below_the_approach_peak_vetoes_the_stop():
+    """Passed over the phone (-68 dBm) and drifted off (-80 dBm): high readings there do not stop."""
+    vs = VehicleState(0.0, (0.0, 0.0, -25.0))
+    st, _ = guidance_step(GuidanceState.initial(), Estimate(0.0, math.radians(60), 0.9, 0.0, -68.0), vs, LINK)
+    for k in range(1, 10):
+        st, cmd = guidance_step(st, Estimate(0.0, math.radians(85), 0.9, k, -76.5), vs._replace(t_s=k), LINK)
+        assert cmd.kind != "located"
+    assert st.rss_peak_dbm == -68.0
+
+
+def test_stop_on_three_of_the_last_five_and_report_from_the_high_readings():
+    vs = VehicleState(0.0, (10.0, 0.0, -25.0))
+    st = GuidanceState.initial()
+    deps = [82, 70, 83, 72, 81]  # never three in a row
+    for k, dep in enumerate(deps):
+        st, cmd = guidance_step(st, Estimate(math.pi, math.radians(dep), 0.9, k, -70.0), vs._replace(t_s=k), LINK)
+    assert cmd.kind == "located"
+    off = np.mean([25.0 / math.tan(math.radians(d)) for d in (82, 83, 81)])  # the high readings' ground points
+    assert cmd.target_ned_m == pytest.approx((10.0 - off, 0.0), abs=1e-6)
+    consecutive = LINK._replace(stop_window=0)
+    st = GuidanceState.initial()
+    for k, dep in enumerate(deps):
+        st, cmd = guidance_step(st, Estimate(math.pi, math.radians(dep), 0.9, k, -70.0), vs._replace(t_s=k),
+                                consecutive)
+    assert cmd.kind != "located"
+
+
+def test_descent_waits_for_a_strong_link():
+    vs = VehicleState(0.0, (0.0, 0.0, -40.0))
+    _, weak = guidance_step(GuidanceState.initial(), Estimate(0.0, math.radians(60), 0.9, 0.0, -85.0), vs, LINK)
+    _, strong = guidance_step(GuidanceState.initial(), Estimate(0.0, math.radians(60), 0.9, 0.0, -75.0), vs, LINK)
+    assert weak.kind == strong.kind == "velocity"
+    assert weak.vel_ned_ms[2] == 0.0 and weak.vel_ned_ms[0] > 0  # keeps its height, flies on
+    assert strong.vel_ned_ms[2] > 0  # descends for the final approach
+
+
+def test_silent_spell_far_away_coasts_along_the_last_bearing_and_climbs_back():
+    p = LINK._replace(hold_after_s=8.0, lost_after_s=60.0, coast_speed_ms=1.0, coast_alt_m=40.0)
+    vs = VehicleState(0.0, (0.0, 0.0, -25.0))
+    st, cmd = guidance_step(GuidanceState.initial(), Estimate(math.pi / 2, math.radians(40), 0.9, 0.0, -85.0), vs, p)
+    st, cmd = guidance_step(st, None, vs._replace(t_s=10.0), p)
+    assert cmd.kind == "hold" and cmd.reason.startswith("coast")
+    assert cmd.vel_ned_ms[1] == pytest.approx(1.0) and abs(cmd.vel_ned_ms[0]) < 1e-9  # east, the last bearing
+    assert cmd.vel_ned_ms[2] == pytest.approx(-1.0)  # climbing back toward the survey height
+    st, cmd = guidance_step(st, None, vs._replace(t_s=61.0), p)
+    assert cmd.kind == "lost"
+    # a limited coast: after coast_s on the bearing, hover (climbing if still low)
+    st, _ = guidance_step(GuidanceState.initial(), Estimate(math.pi / 2, math.radians(40), 0.9, 0.0, -85.0), vs,
+                          p._replace(coast_s=20.0))
+    _, cmd = guidance_step(st, None, vs._replace(t_s=27.0), p._replace(coast_s=20.0))
+    assert cmd.kind == "hold" and cmd.vel_ned_ms[1] == pytest.approx(1.0)
+    _, cmd = guidance_step(st, None, vs._replace(t_s=29.0), p._replace(coast_s=20.0))
+    assert cmd.kind == "hold" and cmd.vel_ned_ms[:2] == (0.0, 0.0) and cmd.vel_ned_ms[2] < 0
+
+
+def test_link_dropping_off_its_peak_turns_the_drone_back_to_where_it_was_strongest():
+    """The fused bearing keeps pointing north (lagging after an overflight) while the link falls 10 dB: the
+    drone flies back south to the peak point instead of further north; coasting in a silent spell goes there too."""
+    p = LINK._replace(return_drop_db=8.0, return_dist_m=15.0, coast_speed_ms=1.0, coast_alt_m=40.0, hold_after_s=8.0,
+                      lost_after_s=60.0)
+    st, cmd = guidance_step(GuidanceState.initial(), Estimate(0.0, math.radians(50), 0.9, 0.0, -66.0),
+                            VehicleState(0.0, (0.0, 0.0, -25.0)), p)
+    assert cmd.vel_ned_ms[0] > 0  # north, along the estimate
+    st, cmd = guidance_step(st, Estimate(0.0, math.radians(50), 0.9, 10.0, -71.0), VehicleState(10, (10, 0, -25)), p)
+    assert cmd.vel_ned_ms[0] > 0  # 5 dB down, 10 m on: still the estimate's way
+    st, cmd = guidance_step(st, Estimate(0.0, math.radians(50), 0.9, 20.0, -76.0), VehicleState(20, (20, 0, -25)), p)
+    assert cmd.kind == "velocity" and cmd.vel_ned_ms[0] == pytest.approx(-LINK.cruise_speed_ms)  # back south
+    assert st.peak_ned_m == (0.0, 0.0)
+    st, cmd = guidance_step(st, None, VehicleState(30.0, (20.0, 0.0, -25.0)), p)
+    assert cmd.kind == "hold" and cmd.vel_ned_ms[0] == pytest.approx(-1.0)  # coasting back to the peak point
+
+
+def test_circling_the_phone_with_steep_but_not_vertical_readings_stops_at_the_centroid():
+    """The estimator reads ~75 deg overhead and the bearing lags, so the drone circles the phone 5 m out without
+    three readings >= 80 deg: the dwell rule stops at the centroid of the circle (the phone), within its bound;
+    the same readings with a weak link (far away) never stop."""
+    p = LINK._replace(dwell_count=20, dwell_depression_deg=70.0, dwell_window_s=60.0)
+    phone = (30.0, -20.0)
+    for rss, expect in ((-66.0, True), (-86.0, False)):
+        st, cmd = GuidanceState.initial(), None
+        for k in range(80):
+            a = 0.3 * k
+            pos = (phone[0] + 5.0 * math.cos(a), phone[1] + 5.0 * math.sin(a), -25.0)
+            est = Estimate((a + math.pi + 1.0) % (2 * math.pi), math.radians(74.0 + (k % 3)), 0.95, float(k), rss)
+            st, cmd = guidance_step(st, est, VehicleState(float(k), pos), p)
+            if cmd.kind == "located":
+                break
+        assert (cmd.kind == "located") == expect
+        if expect:
+            assert k == 19 and cmd.reason.startswith("dwell")
+            err = math.hypot(cmd.target_ned_m[0] - phone[0], cmd.target_ned_m[1] - phone[1])
+            assert err < 2.0 and cmd.uncertainty_m == pytest.approx(25.0 / math.tan(math.radians(70.0)))

@@ -2,6 +2,7 @@
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from wi2sar.doa import fusion as F
 from wi2sar.frames import great_circle_rad, rotation_from_euler, world_dir_from_bearing
@@ -107,3 +108,62 @@ def test_online_update_from_body_estimates_with_quaternion():
         s, est = F.update_estimate(s, az, el, _quat(r), float(k), 3.0, grid, kappa=5.0)
         errs.append(np.degrees(great_circle_rad(np.asarray(est), truth)))
     assert errs[-1] < 8.0 and int(s.n) == 15
+
+
+def _far_pattern(rng, n=40):
+    """What the estimator gives 60-80 m from a phone under canopy: 60 % around the truth's bearing (120 deg,
+    25 deg spread) at a 42-deg depression, 40 % anywhere -- directions (n, 3) NED."""
+    inlier = rng.uniform(size=n) < 0.6
+    b = np.where(inlier, rng.normal(120, 25, n), rng.uniform(0, 360, n))
+    d = np.where(inlier, rng.normal(42, 10, n), rng.uniform(20, 75, n))
+    return world_dir_from_bearing(np.radians(b), np.radians(np.clip(d, 0, 89)))
+
+
+def test_robust_fusion_keeps_scattered_far_estimates_off_straight_down():
+    """A vMF product of scattered bearings concentrates on their vector mean (steep, wrong bearing); outlier-
+    tolerant likelihoods and the mode's cap keep the bearing and the depression of the consistent majority."""
+    grid = F.make_grid(400)
+    p = F.FusionParams(max_gap_s=20.0)
+    err = {True: [], False: []}
+    dep = {True: [], False: []}
+    for seed in range(6):
+        obs = _far_pattern(np.random.default_rng(seed))
+        for robust in (True, False):
+            s = F.init(grid)
+            for k, o in enumerate(obs):
+                v = jnp.asarray(o)
+                ll = F.robust_loglik(v, 12.0, grid, 0.2) if robust else F.estimate_loglik(v, 12.0, grid)
+                s, mean = F.update(s, ll, k * 0.7, 2.0, grid, p)
+            d, mass = F.mode_direction(s.logp, grid, np.radians(30.0)) if robust else (mean, 1.0)
+            d = np.asarray(d)
+            b = np.degrees(np.arctan2(d[1], d[0]))
+            err[robust].append(abs((b - 120.0 + 180) % 360 - 180))
+            dep[robust].append(np.degrees(np.arcsin(d[2])))
+            assert 0.0 < float(mass) <= 1.0 + 1e-9
+    assert np.median(err[True]) < 10.0 and np.median(err[True]) < 0.5 * np.median(err[False])
+    assert abs(np.median(dep[True]) - 42.0) < 10.0  # the majority's depression
+    assert np.median(dep[False]) > np.median(dep[True]) + 5.0  # the product is pulled toward straight down
+
+
+def test_mode_cap_mass_is_one_when_concentrated_and_small_when_flat():
+    grid = F.make_grid(400)
+    truth = world_dir_from_bearing(np.radians(30.0), np.radians(50.0))
+    peaked = F.estimate_loglik(jnp.asarray(truth), 200.0, grid)
+    d, mass = F.mode_direction(peaked, grid, np.radians(30.0))
+    assert float(mass) > 0.99 and np.degrees(great_circle_rad(np.asarray(d), truth)) < 3.0
+    _, flat = F.mode_direction(jnp.zeros(grid.dirs.shape[0]), grid, np.radians(30.0))
+    assert float(flat) < 0.2  # a 30-deg cap holds ~13 % of the hemisphere's directions
+
+
+def test_window_stats_level_consistency_and_steepness():
+    from wi2sar.mission.estimation import WorldEstimate, window_stats
+
+    down = np.array([0.0, 0.0, 1.0])
+    same = [WorldEstimate(k, 0.0, np.pi / 2, 1.0, down, k, rss) for k, rss in enumerate([-80.0, -70.0, -75.0])]
+    level, r, steep = window_stats(same)
+    assert level == -75.0 and r == pytest.approx(1.0) and steep == pytest.approx(np.pi / 2)
+    # four 40-deg directions 90 deg apart in bearing: consistency sin(40), vector mean straight down
+    ring = [WorldEstimate(k, 0.0, 0.0, 1.0, world_dir_from_bearing(np.radians(90.0 * k), np.radians(40.0)), k,
+                          float("nan")) for k in range(4)]
+    level, r, steep = window_stats(ring)
+    assert np.isnan(level) and r == pytest.approx(np.sin(np.radians(40.0))) and steep == pytest.approx(np.pi / 2)

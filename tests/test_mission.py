@@ -255,3 +255,20 @@ def test_live_dry_run_of_the_shipped_config_lists_every_command(root):
     for cmd in ("iw dev wlan0 interface add monwlan0 type monitor", "/usr/sbin/hostapd", "hostapd-wlan4.conf",
                 "monitor-interfaces.sh up", "AF_PACKET raw sockets on monwlan0", "ATTACH", "MAVLink"):
         assert cmd in p.stderr, cmd
+
+
+def test_paper_forest_trial_fixed_seed_locates_the_phone_without_a_false_stop(tmp_path, root):
+    """design/scenarios/paper-forest-trial.toml, seed 0: first contact ~75 m out under canopy, where the estimates
+    scatter. Before the link-aware stop rule and the robust fusion this seed stopped 58 m from the phone
+    ("depression >= 80 deg" read from scattered bearings); now it must locate within 10 m, and replay."""
+    from wi2sar.mission.loop import run_mission
+    from wi2sar.mission.replay import replay
+    from wi2sar.sim.scenario import load_scenario
+
+    res = run_mission(load_scenario(root / "design" / "scenarios" / "paper-forest-trial.toml"), tmp_path / "out",
+                      seed=0, progress=False, write_pictures=False)
+    (t,) = res["targets"]
+    assert res["located"] == 1 and t["error_m"] is not None
+    assert t["error_m"] < 10.0, t
+    r = replay(tmp_path / "out")
+    assert r["mismatched"] == 0, r["first_mismatches"]

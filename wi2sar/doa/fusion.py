@@ -76,10 +76,31 @@ def estimate_loglik(direction, kappa, grid: FusionGrid):
     return kappa * (grid.dirs @ direction)
 
 
+def robust_loglik(direction, kappa, grid: FusionGrid, outlier: float = 0.2):
+    """A point estimate that may be an outlier: log of a vMF (concentration kappa, peak 1) mixed with a flat
+    floor ``outlier`` (K,). Unlike :func:`estimate_loglik`, an estimate far from the others only adds a constant
+    instead of dragging the product toward their vector mean (scattered bearings would otherwise average to
+    straight down)."""
+    return jnp.log((1.0 - outlier) * jnp.exp(kappa * (grid.dirs @ direction - 1.0)) + outlier)
+
+
 def mean_direction(logp, dirs):
     p = jax.nn.softmax(logp)
     m = p @ dirs
     return m / jnp.linalg.norm(m)
+
+
+@jax.jit
+def mode_direction(logp, grid: FusionGrid, radius_rad=0.5):
+    """(direction (3,), mass): posterior mean of the cap of ``radius_rad`` around the most probable grid
+    direction, and the posterior mass in that cap (1 = concentrated). On a multi-modal posterior the plain mean
+    lies between the modes (toward straight down on the lower hemisphere); the cap mean stays on one."""
+    p = jax.nn.softmax(logp)
+    k = jnp.argmax(logp)
+    cap = grid.cos[k] >= jnp.cos(radius_rad)
+    w = jnp.where(cap, p, 0.0)
+    m = w @ grid.dirs
+    return m / jnp.linalg.norm(m), jnp.sum(w)
 
 
 @jax.jit

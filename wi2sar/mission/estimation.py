@@ -8,6 +8,7 @@ the estimator still share one beam description (the mission log says which one w
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -48,6 +49,9 @@ class WorldEstimate(NamedTuple):
     quality: float
     v_ned: np.ndarray  # (3,)
     k: int = -1  # row of the batch it came from
+    rss_dbm: float = float("nan")  # snapshot: best-chain RSS; fused: median best-chain RSS of the window
+    consistency: float = float("nan")  # fused: mean resultant length of the window's snapshot directions
+    steep_rad: float = float("nan")  # fused: depression of the window's vector mean (straight down = pi/2)
 
 
 class Estimator:
@@ -73,29 +77,44 @@ class Estimator:
         return np.radians(out[0]), np.radians(out[1]), out[2]
 
     def world(self, t_s: np.ndarray, rss_dbm: np.ndarray, rotations: np.ndarray) -> list[WorldEstimate]:
-        az, el, q = self.body(rss_dbm)
+        rss = np.asarray(rss_dbm, float).reshape(-1, self.n)
+        az, el, q = self.body(rss)
         res = []
         for k in range(len(az)):
             if not np.isfinite(az[k]) or not np.isfinite(q[k]):
                 continue
             v = rotations[k] @ dir_from_azel(az[k], el[k])
             b, e = bearing_from_world_dir(v)
-            res.append(WorldEstimate(float(t_s[k]), float(b), float(e), float(q[k]), v, k))
+            best = float(np.nanmax(rss[k])) if np.isfinite(rss[k]).any() else float("nan")
+            res.append(WorldEstimate(float(t_s[k]), float(b), float(e), float(q[k]), v, k, best))
         return res
 
 
 class Fusion:
-    """Per-target causal fusion on a world grid (wi2sar.doa.fusion): update with each estimate, read the mean."""
+    """Per-target causal fusion on a world grid (wi2sar.doa.fusion): update with each estimate, read the fused one.
 
-    def __init__(self, n_dirs: int = 400, kappa_per_quality: float = 12.0, max_gap_s: float = 20.0):
+    Each snapshot enters as an outlier-tolerant vMF (``fusion.robust_loglik``) and the fused direction is the
+    mean of the posterior cap around its mode, with the cap's mass as quality: far from the phone the single
+    estimates scatter in bearing, and a plain vMF product (or posterior mean) of scattered bearings points
+    straight down -- a confident "it is below you" 60 m away. Alongside, over the last ``window_s``: the median
+    best-chain RSS (how close the phone is) and the mean resultant length and depression of the snapshot
+    directions (consistent and steep only when the phone is really below). The motion term of the filter assumes a
+    ``range_m`` of 25 m (the guided phase's slant range; 60 m lagged the bearing by ~50 deg 10 m from the phone,
+    so the drone circled it)."""
+
+    def __init__(self, n_dirs: int = 400, kappa_per_quality: float = 12.0, max_gap_s: float = 20.0,
+                 outlier: float = 0.2, cap_deg: float = 30.0, window_s: float = 8.0, robust: bool = True,
+                 range_m: float = 25.0):
         from wi2sar.doa import fusion
 
         self.f = fusion
         self.grid = fusion.make_grid(n_dirs, min_el_deg=-10.0)
-        self.params = fusion.FusionParams(max_gap_s=max_gap_s, range_m=60.0)
+        self.params = fusion.FusionParams(max_gap_s=max_gap_s, range_m=range_m)
         self.kappa = kappa_per_quality
+        self.outlier, self.cap_rad, self.window_s, self.robust = outlier, math.radians(cap_deg), window_s, robust
         self.states: dict[bytes, object] = {}
         self.latest: dict[bytes, WorldEstimate] = {}
+        self.windows: dict[bytes, list[WorldEstimate]] = {}
 
     def update(self, target: bytes, ests: list[WorldEstimate], speed_ms: float) -> WorldEstimate:
         """Fuse the estimates of one tick (summed log-likelihoods at the latest time) into ``target``'s state."""
@@ -105,23 +124,41 @@ class Fusion:
         ll = 0.0
         for est in ests:
             kappa = self.kappa * max(est.quality, 0.05) ** 2
-            ll = ll + self.f.estimate_loglik(jnp.asarray(est.v_ned, self.grid.dirs.dtype), kappa, self.grid)
+            v = jnp.asarray(est.v_ned, self.grid.dirs.dtype)
+            ll = ll + (self.f.robust_loglik(v, kappa, self.grid, self.outlier) if self.robust
+                       else self.f.estimate_loglik(v, kappa, self.grid))
         last = ests[-1]
         st, mean = self.f.update(st, ll, last.t_s, float(speed_ms), self.grid, self.params)
         self.states[target] = st
-        v = np.asarray(mean, float)
+        if self.robust:
+            d, mass = self.f.mode_direction(st.logp, self.grid, self.cap_rad)
+            v, r = np.asarray(d, float), float(mass)
+        else:
+            # the posterior's mean resultant length (1 = concentrated); a broad posterior's mean points down
+            v = np.asarray(mean, float)
+            p = np.exp(np.asarray(st.logp, float) - np.max(np.asarray(st.logp, float)))
+            r = float(np.linalg.norm((p / p.sum()) @ np.asarray(self.grid.dirs, float)))
         b, e = bearing_from_world_dir(v)
-        # quality of the fused direction: the posterior's mean resultant length (1 = concentrated). A broad
-        # posterior's mean points straight down (the grid is the lower hemisphere), so never trust it alone.
-        p = np.exp(np.asarray(st.logp, float) - np.max(np.asarray(st.logp, float)))
-        r = float(np.linalg.norm((p / p.sum()) @ np.asarray(self.grid.dirs, float)))
-        fused = WorldEstimate(last.t_s, float(b), float(e), r, v)
+        win = [w for w in self.windows.get(target, []) if last.t_s - w.t_s <= self.window_s] + list(ests)
+        self.windows[target] = win
+        fused = WorldEstimate(last.t_s, float(b), float(e), r, v, -1, *window_stats(win))
         self.latest[target] = fused
         return fused
 
     def reset(self, target: bytes) -> None:
         self.states.pop(target, None)
         self.latest.pop(target, None)
+        self.windows.pop(target, None)
 
 
-__all__ = ["analytic_template", "load_beam", "Estimator", "Fusion", "WorldEstimate", "BATCH", "BATCHES"]
+def window_stats(ests: list[WorldEstimate]) -> tuple[float, float, float]:
+    """(median best-chain RSS dBm, mean resultant length, depression rad of the vector mean) of snapshots."""
+    rss = np.array([e.rss_dbm for e in ests], float)
+    level = float(np.median(rss[np.isfinite(rss)])) if np.isfinite(rss).any() else float("nan")
+    m = np.mean(np.stack([np.asarray(e.v_ned, float) for e in ests]), axis=0)
+    r = float(np.linalg.norm(m))
+    steep = float(math.asin(np.clip(m[2] / r, -1.0, 1.0))) if r > 0 else float("nan")
+    return level, r, steep
+
+
+__all__ = ["analytic_template", "load_beam", "Estimator", "Fusion", "WorldEstimate", "window_stats", "BATCH", "BATCHES"]

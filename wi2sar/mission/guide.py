@@ -15,7 +15,20 @@ import numpy as np
 
 from wi2sar.flight.guidance import Estimate, GuidanceParams, VehicleState
 
-MIN_QUALITY = 0.85  # fused posterior's mean resultant length needed to act on an estimate
+MIN_QUALITY = 0.35  # fused posterior mass in the 30-deg cap around its mode needed to act on an estimate
+# (60-80 m out, bearing error median 24 deg at cap mass >= 0.3, 26 deg at >= 0.5 and >= 0.7: no reason to wait)
+# proximity from the link (best-chain RSS level of the last 8 s of snapshots, wi2sar.mission.estimation.Fusion):
+# overhead at 25 m under the forest canopy the level is -71 dBm (median, 10th pct -76) against -83..-87 dBm
+# 45-80 m away (90th pct -78..-80; 20 seeds of design/scenarios/paper-forest-trial.toml, design/mission_study.md)
+NEAR_MARGIN_DB = 15.0  # a high depression counts toward the stop only this far above the sensitivity ...
+NEAR_BELOW_PEAK_DB = 12.0  # ... and within this of the strongest level heard on the approach
+DESCEND_MARGIN_DB = 12.0  # descend for the final approach only this far above the sensitivity
+STOP_WINDOW = 5  # stop_count high depressions among the last 5 estimates (the estimator reads ~75 deg overhead)
+COAST_SPEED_MS = 1.0  # a silent spell: fly back to the strongest-link point (climbing back to the survey height)
+COAST_S = 10.0  # ... or, never close yet, on along the last bearing for at most 10 s (10 m: far bearings can be wrong)
+RETURN_DROP_DB, RETURN_DIST_M = 10.0, 15.0  # link 10 dB off its peak, 15 m from there: wrong way, fly back
+DWELL_COUNT, DWELL_DEPRESSION_DEG, DWELL_WINDOW_S = 20, 70.0, 60.0  # circling the phone: stop at the centroid
+WINDOW_S = 3.0  # the guidance's own averaging of the (already filtered) fused estimates; 6 s lags near the phone
 # an idle phone sends ~1.5 MPDUs/s and many are lost under canopy: hover longer before giving up than the
 # flight defaults (4 s / 45 s), so a quiet spell does not send the drone back to the survey
 HOLD_AFTER_S, LOST_AFTER_S = 8.0, 60.0
@@ -38,15 +51,22 @@ def survey(sc, spacing_m: float):
 
 def guidance_params(sc) -> GuidanceParams:
     q = sc.search
+    sens = sc.radio.sensitivity_dbm
     return GuidanceParams(cruise_speed_ms=q.guided_speed_ms, stop_depression_deg=q.stop_elevation_deg,
                           stop_count=q.stop_count, final_alt_m=q.final_alt_m, min_quality=MIN_QUALITY,
                           max_alt_m=max(120.0, sc.drone.alt_m + 1.0), hold_after_s=HOLD_AFTER_S,
-                          lost_after_s=LOST_AFTER_S)
+                          lost_after_s=LOST_AFTER_S, stop_window=max(STOP_WINDOW, q.stop_count),
+                          near_rss_dbm=sens + NEAR_MARGIN_DB, near_below_peak_db=NEAR_BELOW_PEAK_DB,
+                          descend_rss_dbm=sens + DESCEND_MARGIN_DB, coast_speed_ms=COAST_SPEED_MS,
+                          coast_alt_m=sc.drone.alt_m, coast_s=COAST_S, return_drop_db=RETURN_DROP_DB,
+                          return_dist_m=RETURN_DIST_M, window_s=WINDOW_S, dwell_count=DWELL_COUNT,
+                          dwell_depression_deg=DWELL_DEPRESSION_DEG, dwell_window_s=DWELL_WINDOW_S)
 
 
 def estimate(est) -> Estimate:
     """A fused ``WorldEstimate`` as the guidance's ``Estimate``."""
-    return Estimate(float(est.bearing_rad), float(est.el_rad), float(est.quality), float(est.t_s))
+    return Estimate(float(est.bearing_rad), float(est.el_rad), float(est.quality), float(est.t_s),
+                    float(est.rss_dbm))
 
 
 def vehicle_state(t_s: float, pos_ned: np.ndarray, vel_ned: np.ndarray, ground_down_m: float) -> VehicleState:
