@@ -1,13 +1,16 @@
 """Layout study: the paper's 10-antenna layout against co-optimised layouts at N = 6, 8, 10.
 
-    python design/layout_study.py [--templates T.npz,gaussian:60,...] [--objectives rms,median] [--trials 3000]
+    python design/layout_study.py [--templates model,model-joint,gaussian:60,measured] [--trials 3000]
 
 Per template, noise is fitted on the real flight residuals (wi2sar.array.montecarlo.fit_flight_noise) against
-that template; the optimiser uses that sigma and the flights' median link margin. For each N, every objective
-variant (``OBJECTIVES``) is run from several starts (lattices, and the paper's layout at N = 10); the layout
-kept is the one with the lowest Monte-Carlo median on a separate optimisation seed. Every layout is then scored
-on evaluation seeds never used for selection (same truths and noise draws for every layout) with the grid-ML
-estimator (offset elimination + censoring). Writes ``layout_study.json`` / ``.md`` and ``<template>-optN.json``.
+that template; the optimiser uses that sigma and the flights' margin distribution. ``model-joint`` optimises
+the lens's contrast scale and element exponent jointly with the layout through the optics model (the MC then
+uses that lens's pattern, and its margins move with its on-axis gain). For each N, every objective variant
+(``OBJECTIVES``) runs from several starts (lattices, and the paper's layout at N = 10); the layout kept is the
+one with the lowest Monte-Carlo median on the selection seed. Every layout is then scored on evaluation seeds
+never used in optimisation or selection, with the flight estimator (:class:`wi2sar.doa.DirectionFinder`,
+single-snapshot correlation, default settings): uniform hemisphere, and truths resampled from the flights'
+body-frame directions. Writes ``study-<template>.json``, ``layout_study.md`` and ``<template>-optN.json``.
 """
 
 from __future__ import annotations
@@ -25,131 +28,160 @@ import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
-
 OBJECTIVES = {
-    # the colleague's objective: RMS bound + ambiguity + posterior-RMS (global error), uniform truths
-    "rms": dict(global_weight=5.0),
-    # aimed at the Monte-Carlo median: mean (not RMS) posterior error, censored at the floor, truths weighted
-    # towards the flights' 20-70 deg depression band
-    "median": dict(global_weight=5.0, global_power=1.0, censor=True, focus_el_deg=(20.0, 70.0),
-                   out_of_focus_weight=0.5),
+    # expected error of the soft flight estimator under the fitted noise (wi2sar.array.surrogate), with a
+    # light Fisher term and the ambiguity term kept small
+    "err": dict(surrogate_weight=1.0, bound_weight=0.1, ambiguity_weight_deg=2.0, surrogate_truths=128,
+                surrogate_samples=2, surrogate_cands=1000),
+    # the joint model-lens rows of layout_study.md: the expected error alone
+    "err-only": dict(surrogate_weight=1.0, bound_weight=0.0, ambiguity_weight_deg=0.0),
+    # the previous study's objective: RMS bound + ambiguity + posterior RMS
+    "rms": dict(global_weight=5.0, surrogate_weight=0.0, bound_weight=1.0, ambiguity_weight_deg=10.0),
 }
-OPT_SEED = 100  # Monte-Carlo seed of the start selection (never used for the reported figures)
+SELECT_SEED = 100  # Monte-Carlo seed of the start selection (never used for the reported figures)
 EVAL_SEED = 1  # reported figures: uniform hemisphere
-FOCUS_SEED = 2  # reported figures: truths uniform in the 20-70 deg depression band
+FLIGHT_SEED = 2  # reported figures: truths resampled from the flights' body-frame directions
 
 
-def band_truths(n: int, seed: int, el_lo_deg: float = 20.0, el_hi_deg: float = 70.0) -> np.ndarray:
-    """(n, 3) directions uniform in solid angle with depression in [el_lo, el_hi] deg."""
-    rng = np.random.default_rng(seed)
-    z = rng.uniform(np.sin(np.radians(el_lo_deg)), np.sin(np.radians(el_hi_deg)), n)
-    phi = rng.uniform(0.0, 2 * np.pi, n)
-    r = np.sqrt(1 - z * z)
-    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=-1)
+def flight_truths(n: int, seed: int) -> np.ndarray:
+    """(n, 3) body-frame true directions resampled (with replacement) from the shared flight subset."""
+    from wi2sar.array.montecarlo import FLIGHT_SUBSET, _flight_body_truth
+    from wi2sar.doa.flightlog import read_flightlog
+
+    log = read_flightlog(FLIGHT_SUBSET)
+    u = _flight_body_truth(log.subset(log.evaluated()))
+    u = u[u[:, 2] >= 0.0]
+    return u[np.random.default_rng(seed).integers(0, len(u), n)]
 
 
-def _template(targ: str):
-    from wi2sar.array.beam import gaussian_gain_fn, gaussian_template, template_gain_fn
-    from wi2sar.array.montecarlo import replay_profile_template
-    from wi2sar.template.format import load_template
+class Beam:
+    """A template and how to score a layout on it; for ``model-joint``, the optics model whose lens params are
+    optimised (template(lens) rebuilds the pattern at those params)."""
 
-    if targ.startswith("gaussian:"):
-        h = float(targ.split(":", 1)[1])
-        return gaussian_template(h), gaussian_gain_fn(h), f"gaussian-{h:g}"
-    if targ == "flight-profile":
-        tpl = replay_profile_template()
-        return tpl, template_gain_fn(tpl), "flight-profile"
-    tpl = load_template(targ)
-    return tpl, template_gain_fn(tpl), Path(targ).stem
+    def __init__(self, targ: str, spec):
+        from wi2sar.array.beam import gaussian_template, optics_model_beam
+        from wi2sar.template.format import load_template
+
+        self.model = None
+        if targ.startswith("gaussian:"):
+            h = float(targ.split(":", 1)[1])
+            self.base, self.name = gaussian_template(h), f"gaussian-{h:g}"
+        elif targ in ("model", "measured"):
+            p = ROOT / "templates" / f"{spec.name}-{targ}.npz"
+            self.base, self.name = load_template(p), p.stem
+        elif targ == "model-joint":
+            self.model = optics_model_beam(spec)
+            self.name = f"{spec.name}-model-joint"
+            self.base = self.template(self.model.params)
+        else:
+            self.base, self.name = load_template(targ), Path(targ).stem
+        self.peak_ref = float(np.max(self.base.gain_db))
+
+    def template(self, lens):
+        """The model pattern at lens params ``lens`` as an axisymmetric 1-deg Template."""
+        import jax.numpy as jnp
+
+        from wi2sar.template.format import Template
+
+        theta = np.arange(181.0)
+        g = np.asarray(self.model.pattern_db({k: jnp.asarray(v) for k, v in lens.items()},
+                                             jnp.radians(jnp.asarray(theta))))
+        return Template(theta, np.zeros(1), g[None], {"source": "model", "provenance": f"optics model {lens}"})
 
 
 def study(spec, targ: str, args, out: Path) -> dict:
     """One template: optimise every N from several starts under every objective variant, select each N's
-    layout by the Monte-Carlo median on the optimisation seed, report it on the evaluation seeds."""
+    layout by the Monte-Carlo median on the selection seed, report it on the evaluation seeds."""
     from wi2sar.array import load_layout
-    from wi2sar.array.montecarlo import fit_flight_noise, replay_noise, run_mc, summarize
-    from wi2sar.array.optimize import Objective, evaluate, layout_dirs_body, optimize_layout, problem_for
+    from wi2sar.array.beam import template_gain_fn
+    from wi2sar.array.montecarlo import doa_estimator, fit_flight_noise, run_mc, summarize
+    from wi2sar.array.optimize import Objective, check_layout, constraints_for, layout_dirs_body, optimize_layout
 
-    tpl, gain, tname = _template(targ)
-    kind = args.noise or ("replay" if targ == "flight-profile" else "fit")
-    noise = replay_noise(gain) if kind == "replay" else fit_flight_noise(gain)
+    beam = Beam(targ, spec)
+    noise = fit_flight_noise(template_gain_fn(beam.base))
     margin = float(np.median(noise.margin_db))
-    print(f"[{tname}] noise {kind}: scale {noise.sigma_db:.2f} dB (nu {noise.nu:g}), median margin {margin:.1f} dB",
-          file=sys.stderr)
+    margins = tuple(float(x) for x in np.percentile(noise.margin_db, np.linspace(2, 98, 25)))
+    print(f"[{beam.name}] noise fit: sigma {noise.sigma_db:.2f} dB, median margin {margin:.1f} dB", file=sys.stderr)
     paper = load_layout(ROOT / "lenses" / "layouts" / "paper-2024.json")
+    cons = constraints_for(spec)
+    ftruth = flight_truths(args.trials, FLIGHT_SEED)
 
-    def mc(lay, trials, seed, truths=None):
-        return run_mc(gain, layout_dirs_body(lay, spec), noise, trials, seed=seed, truths=truths)
+    def mc(lay, lens, trials, seed, truths=None):
+        tpl = beam.base if lens is None else beam.template(lens)
+        # a lens with another on-axis gain moves every margin by the difference (same flights, same floor)
+        nm = noise if lens is None else noise._replace(margin_db=noise.margin_db + float(np.max(tpl.gain_db))
+                                                       - beam.peak_ref)
+        return summarize(run_mc(template_gain_fn(tpl), layout_dirs_body(lay, spec), nm, trials, seed=seed,
+                                truths=truths, estimator=doa_estimator(tpl, lay, floor_dbm=-92.0)))
 
-    candidates = {}  # n -> list of (selection median, title, layout, report)
+    candidates = {}  # n -> list of (selection median, title, layout, lens, report)
     for n in [int(x) for x in args.sizes.split(",")]:
         for oname in args.objectives.split(","):
-            obj = Objective(sigma_db=noise.fisher_sigma_db, margin_db=margin, **OBJECTIVES[oname])
+            obj = Objective(sigma_db=noise.sigma_db, margin_db=margin, margin_samples_db=margins,
+                            **OBJECTIVES[oname])
             starts = [(f"lattice{s}", None, s) for s in range(args.seeds)] + ([("paper", paper, 0)] if n == paper.n
                                                                                else [])
             for sname, init, seed in starts:
                 t0 = time.perf_counter()
-                lay, rep = optimize_layout(spec, gain, n, steps=args.steps, seed=seed, objective=obj, init=init,
-                                           name=f"{spec.name}-opt{n}", progress=False)
-                sel = summarize(mc(lay, args.select_trials, OPT_SEED))
+                lay, rep = optimize_layout(spec, None if beam.model else beam.base, n, steps=args.steps, seed=seed,
+                                           objective=obj, init=init, model=beam.model, name=f"{spec.name}-opt{n}",
+                                           progress=False)
                 rep["wall_s"] = time.perf_counter() - t0
-                print(f"[{tname}] N={n} {oname}/{sname}: selection median {sel['median_error_deg']:.2f} p80 "
-                      f"{sel['p80_error_deg']:.2f} ({rep['wall_s']:.0f} s)", file=sys.stderr)
-                candidates.setdefault(n, []).append((sel["median_error_deg"], f"{oname}/{sname}", lay, rep))
+                sel = mc(lay, rep["lens_params"], args.select_trials, SELECT_SEED)
+                print(f"[{beam.name}] N={n} {oname}/{sname}: selection median {sel['median_error_deg']:.2f} p80 "
+                      f"{sel['p80_error_deg']:.2f} lens {rep['lens_params']} ({rep['wall_s']:.0f} s)", file=sys.stderr)
+                candidates.setdefault(n, []).append((sel["median_error_deg"], f"{oname}/{sname}", lay,
+                                                     rep["lens_params"], rep))
 
-    layouts = {"paper-2024": (paper, "-")}
+    chosen = {n: min(c, key=lambda c: c[0]) for n, c in candidates.items()}
+    layouts = {"paper-2024": (paper, None)}
+    if beam.model is not None and 10 in chosen:  # separates the lens's share from the layout's
+        layouts["paper-2024 on the N=10 lens"] = (paper, chosen[10][3])
     for n, cands in candidates.items():
         for oname in args.objectives.split(","):  # best start per objective variant, for the table
             mine = [c for c in cands if c[1].startswith(oname + "/")]
             if mine:
                 best = min(mine, key=lambda c: c[0])
-                layouts[f"opt N={n} [{best[1]}]"] = (best[2], oname)
-    chosen = {n: min(c, key=lambda c: c[0]) for n, c in candidates.items()}
+                layouts[f"opt N={n} [{best[1]}]"] = (best[2], best[3])
     rows = []
-    problem = problem_for(spec, gain, objective=Objective(sigma_db=noise.fisher_sigma_db, margin_db=margin))
-    for title, (lay, oname) in layouts.items():
-        ev = evaluate(problem, layout_dirs_body(lay, spec))
-        r_u = summarize(mc(lay, args.trials, EVAL_SEED))
-        r_f = summarize(mc(lay, args.trials, FOCUS_SEED, band_truths(args.trials, FOCUS_SEED)))
-        rows.append({"template": tname, "noise": f"{kind} {noise.sigma_db:.2f} dB" + (
-            f" t{noise.nu:.3g}" if np.isfinite(noise.nu) else ""), "layout": title, "n": lay.n, "objective": oname,
-            "selected": any(lay is c[2] for c in chosen.values()),
-            "median_deg": r_u["median_error_deg"], "p80_deg": r_u["p80_error_deg"],
-            "ambiguous": r_u["ambiguous_fraction"], "heard": r_u["median_heard"],
-            "band_median_deg": r_f["median_error_deg"], "band_p80_deg": r_f["p80_error_deg"],
-            "band_ambiguous": r_f["ambiguous_fraction"], "bound_median_deg": ev["bound"]["median_deg"],
-            "ambiguity_mean": ev["ambiguity_mean"], "constraints_ok": ev["constraints"]["ok"]})
+    for title, (lay, lens) in layouts.items():
+        r_u = mc(lay, lens, args.trials, EVAL_SEED)
+        r_f = mc(lay, lens, args.trials, FLIGHT_SEED, ftruth)
+        rows.append({"template": beam.name, "noise": f"fit {noise.sigma_db:.2f} dB", "layout": title, "n": lay.n,
+                     "selected": any(lay is c[2] for c in chosen.values()), "lens": lens,
+                     "median_deg": r_u["median_error_deg"], "p80_deg": r_u["p80_error_deg"],
+                     "ambiguous": r_u["ambiguous_fraction"], "heard": r_u["median_heard"],
+                     "flight_median_deg": r_f["median_error_deg"], "flight_p80_deg": r_f["p80_error_deg"],
+                     "flight_ambiguous": r_f["ambiguous_fraction"],
+                     "constraints_ok": check_layout(layout_dirs_body(lay, spec), cons)["ok"]})
         print(json.dumps(rows[-1]), file=sys.stderr)
     base = rows[0]
-    sel_rows = {r["n"]: r for r in rows[1:] if r["selected"]}
+    sel_rows = {r["n"]: r for r in rows if r["selected"]}
     verdict = {}
     if 10 in sel_rows:
         verdict["opt10_median_cut"] = 1 - sel_rows[10]["median_deg"] / base["median_deg"]
-        verdict["opt10_band_median_cut"] = 1 - sel_rows[10]["band_median_deg"] / base["band_median_deg"]
+        verdict["opt10_flight_median_cut"] = 1 - sel_rows[10]["flight_median_deg"] / base["flight_median_deg"]
         verdict["opt10_cuts_median_by_20pct"] = bool(verdict["opt10_median_cut"] >= 0.20)
     if 8 in sel_rows:
         verdict["opt8_matches_paper10"] = bool(sel_rows[8]["median_deg"] <= base["median_deg"]
                                                and sel_rows[8]["p80_deg"] <= base["p80_deg"])
     for n, c in chosen.items():
-        c[2].save(out / f"{tname}-opt{n}.json")
-    return {"template": tname, "noise": {"kind": kind, "sigma_db": noise.sigma_db, "nu": noise.nu,
-            "median_margin_db": margin, "source": noise.source}, "rows": rows, "verdict": verdict,
+        c[2].save(out / f"{beam.name}-opt{n}.json")
+    return {"template": beam.name, "noise": {"sigma_db": noise.sigma_db, "median_margin_db": margin,
+            "source": noise.source}, "rows": rows, "verdict": verdict,
             "chosen": {n: c[1] for n, c in chosen.items()},
-            "optimiser_wall_s": {f"{n}:{c[1]}": c[3]["wall_s"] for n, cs in candidates.items() for c in cs}}
+            "optimiser_wall_s": {f"{n}:{c[1]}": c[4]["wall_s"] for n, cs in candidates.items() for c in cs}}
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--lens", default=str(ROOT / "lenses" / "wifi-5g-15cm.toml"))
-    ap.add_argument("--templates", default=None, help="comma list of template .npz, 'gaussian:HPBW' or "
-                    "'flight-profile'; default: measured (if shipped), gaussian:60, model")
-    ap.add_argument("--noise", choices=("fit", "replay"), default=None,
-                    help="fit: Gaussian sigma fitted here on the flight residuals against the template; replay: "
-                         "wi2sar.doa.noise's Student-t fit (default: replay for flight-profile, else fit)")
-    ap.add_argument("--objectives", default="rms,median", help=f"comma list of {sorted(OBJECTIVES)}")
+    ap.add_argument("--templates", default="model,model-joint,gaussian:60,measured",
+                    help="comma list of 'model', 'model-joint', 'measured', 'gaussian:HPBW' or a template .npz")
+    ap.add_argument("--objectives", default="err", help=f"comma list of {sorted(OBJECTIVES)}")
     ap.add_argument("--trials", type=int, default=3000, help="evaluation trials (seeds 1 and 2)")
     ap.add_argument("--select-trials", type=int, default=1000, help="start-selection trials (seed 100)")
-    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--seeds", type=int, default=2, help="lattice starts per N and objective (+ the paper's at N=10)")
     ap.add_argument("--sizes", default="6,8,10")
     ap.add_argument("--out", default=str(ROOT / "out" / "layout_study"))
@@ -160,20 +192,14 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     spec = load_lens(args.lens)
-    if args.templates:
-        targs = args.templates.split(",")
-    else:
-        measured = ROOT / "templates" / f"{spec.name}-measured.npz"
-        targs = ([str(measured)] if measured.is_file() else []) + ["gaussian:60",
-                                                                   str(ROOT / "templates" / f"{spec.name}-model.npz")]
-    for t in targs:  # one file per template, so that templates can run as separate processes into one --out
+    for t in args.templates.split(","):  # one file per template, so that templates can run as separate processes
         res = study(spec, t, args, out)
         res["settings"] = {k: getattr(args, k) for k in ("objectives", "trials", "select_trials", "steps", "seeds",
                                                          "sizes")}
         (out / f"study-{res['template']}.json").write_text(json.dumps(res, indent=1) + "\n")
     results = [json.loads(p.read_text()) for p in sorted(out.glob("study-*.json"))]
-    cols = ["template", "noise", "layout", "median_deg", "p80_deg", "ambiguous", "band_median_deg", "band_p80_deg",
-            "band_ambiguous", "heard", "constraints_ok"]
+    cols = ["template", "noise", "layout", "median_deg", "p80_deg", "ambiguous", "flight_median_deg", "flight_p80_deg",
+            "flight_ambiguous", "heard", "constraints_ok"]
     md = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for res in results:
         for r in res["rows"]:
@@ -182,12 +208,13 @@ def main(argv=None) -> int:
                 cells[2] = f"**{cells[2]}**"
             md.append("| " + " | ".join(cells) + " |")
     md.append("")
-    md.append("Settings of this run (each template's own are in its study-*.json). ")
-    md[-1] += (f"Evaluation: {args.trials} trials, uniform hemisphere (seed {EVAL_SEED}) and uniform in 20-70 "
-               f"deg depression ('band', seed {FOCUS_SEED}); start selection on {args.select_trials} trials of seed "
-               f"{OPT_SEED}; {args.steps} Adam steps, {args.seeds} lattice starts (+ paper at N=10); bold = selected.")
+    md.append(f"Evaluation: {args.trials} trials, uniform hemisphere (seed {EVAL_SEED}) and truths resampled from the "
+              f"flights' body directions ('flight', seed {FLIGHT_SEED}); estimator wi2sar.doa.DirectionFinder "
+              f"(defaults); start selection on {args.select_trials} trials of seed {SELECT_SEED}; {args.steps} Adam "
+              f"steps, {args.seeds} lattice starts (+ paper at N=10); bold = selected.")
     for res in results:
-        md.append(f"- {res['template']}: verdict {json.dumps(res['verdict'])}")
+        md.append(f"- {res['template']}: lens {[r['lens'] for r in res['rows'] if r['selected']]}, verdict "
+                  f"{json.dumps(res['verdict'])}")
     (out / "layout_study.md").write_text("\n".join(md) + "\n")
     print("\n".join(md))
     return 0

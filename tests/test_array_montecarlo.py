@@ -69,3 +69,21 @@ def test_sharded_mc_matches_single_device(root):
     r = json.loads(p.stdout.strip().splitlines()[-1])
     assert r["same_est"] and r["same_heard"] and r["max_err_diff"] < 1e-9
     assert r["median"] > 0.0
+
+
+def test_mc_with_the_flight_estimator_recovers_low_noise_truths_and_degrades_with_noise():
+    # the study scores layouts with wi2sar.doa's DirectionFinder on the MC's own snapshots: near-noiseless
+    # snapshots must come back at the truth, flight-level noise must cost degrees
+    from wi2sar.array.beam import gaussian_template
+    from wi2sar.array.layout import Layout
+    from wi2sar.array.montecarlo import doa_estimator
+    from wi2sar.frames import azel_from_dir
+
+    az, el = azel_from_dir(LOOK)
+    lay = Layout(tuple(f"A{i}_1" for i in range(6)), np.degrees(az) % 360, np.degrees(el))
+    est = doa_estimator(gaussian_template(60.0), lay, floor_dbm=-92.0)
+    margins = np.full(20, 40.0)
+    lo = run_mc(gaussian_gain_fn(60.0), LOOK, NoiseModel(0.05, margins), n_trials=200, n_cands=400, estimator=est)
+    hi = run_mc(gaussian_gain_fn(60.0), LOOK, NoiseModel(6.0, margins), n_trials=200, n_cands=400, estimator=est)
+    assert np.median(lo.error_deg) < 1.0 and np.percentile(lo.error_deg, 95) < 3.0
+    assert np.median(hi.error_deg) > 5.0 * np.median(lo.error_deg)

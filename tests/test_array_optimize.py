@@ -22,7 +22,10 @@ from wi2sar.errors import UserError
 from wi2sar.frames import dir_from_azel
 from wi2sar.spec import load_lens
 
-SMALL = Objective(n_dirs=120, n_truth_amb=40, n_cand_amb=120)
+SMALL = Objective(n_dirs=120, n_truth_amb=40, n_cand_amb=120, surrogate_truths=32, surrogate_cands=300)
+# the Fisher-bound objective alone (no expected-error surrogate), small grids
+SMALL_BOUND = Objective(n_dirs=120, n_truth_amb=40, n_cand_amb=120, sigma_db=2.0, margin_db=25.0,
+                        ambiguity_weight_deg=10.0, bound_weight=1.0, surrogate_weight=0.0)
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +43,7 @@ def test_element_spacing_closed_form(spec):
 
 
 def test_optimizer_lowers_objective_and_meets_constraints(spec, tmp_path):
-    layout, rep = optimize_layout(spec, gaussian_gain_fn(60.0), 6, steps=60, objective=SMALL, progress=False)
+    layout, rep = optimize_layout(spec, gaussian_gain_fn(60.0), 6, steps=60, objective=SMALL_BOUND, progress=False)
     assert rep["loss_last"] < rep["loss_first"]
     assert rep["after"]["objective_bound_deg"] < rep["before"]["objective_bound_deg"]
     c = rep["after"]["constraints"]
@@ -104,7 +107,7 @@ def test_joint_lens_parameter_widens_a_too_narrow_beam(spec):
         return gaussian_db(theta, jnp.radians(p["hpbw_deg"]), -30.0)
 
     model = ModelBeam(pattern, {"hpbw_deg": 25.0}, {"hpbw_deg": (15.0, 120.0)})
-    layout, rep = optimize_layout(spec, None, 6, steps=60, objective=SMALL, model=model, progress=False)
+    layout, rep = optimize_layout(spec, None, 6, steps=60, objective=SMALL_BOUND, model=model, progress=False)
     assert rep["lens_params"]["hpbw_deg"] > 35.0
     assert rep["after"]["objective_bound_deg"] < 0.7 * rep["before"]["objective_bound_deg"]
     assert rep["after"]["constraints"]["ok"]
@@ -155,3 +158,89 @@ def test_model_table_lookup_matches_direct_gain(spec):
     np.testing.assert_allclose(lens_gain(problem, lens)(d, u), problem.gain(lens, d, u), rtol=1e-12)
     # and it is the analytic beam up to the 2-deg spline
     np.testing.assert_allclose(problem.gain(lens, d, u), gaussian_gain_fn(40.0)(d, u), atol=0.05)
+
+
+def test_soft_correlation_is_the_estimators_score():
+    # with a hard 0/1 mask the surrogate's score equals wi2sar.doa's masked de-meaned correlation
+    import jax.numpy as jnp
+
+    from wi2sar.array.bound import hemisphere_grid
+    from wi2sar.array.surrogate import soft_correlation
+    from wi2sar.doa.estimator import correlation_score
+
+    look = jnp.asarray(hemisphere_grid(8))
+    gc = gaussian_gain_fn(60.0)(look, jnp.asarray(hemisphere_grid(300)))
+    rng = np.random.default_rng(0)
+    y = jnp.asarray(rng.normal(0.0, 6.0, (5, 8)))
+    mask = jnp.asarray(rng.uniform(size=(5, 8)) > 0.3)
+    got = soft_correlation(y, mask.astype(y.dtype), gc)
+    want = np.stack([np.asarray(correlation_score(gc, y[i], mask[i])) for i in range(5)])
+    np.testing.assert_allclose(np.asarray(got), want, atol=1e-6)
+
+
+def test_surrogate_gradient_matches_finite_differences_and_tracks_the_mc():
+    import jax
+    import jax.numpy as jnp
+
+    from wi2sar.array.beam import gaussian_template
+    from wi2sar.array.bound import hemisphere_grid
+    from wi2sar.array.layout import Layout
+    from wi2sar.array.montecarlo import NoiseModel, doa_estimator, run_mc
+    from wi2sar.array.surrogate import draw, expected_error
+    from wi2sar.frames import azel_from_dir
+
+    gain = gaussian_gain_fn(60.0)
+    cands = jnp.asarray(hemisphere_grid(600))
+    dr = draw(jax.random.PRNGKey(1), 64, 2, 6, np.array([20.0, 30.0]))
+    look = jnp.asarray(LOOK6)
+
+    def f(d):
+        return jnp.mean(expected_error(gain, d / jnp.linalg.norm(d, axis=-1, keepdims=True), dr, cands, 4.0))
+
+    g = np.asarray(jax.grad(f)(look))
+    rng = np.random.default_rng(2)
+    for _ in range(3):
+        v = jnp.asarray(rng.normal(size=look.shape))
+        h = 1e-7
+        fd = (float(f(look + h * v)) - float(f(look - h * v))) / (2 * h)
+        assert np.sum(g * np.asarray(v)) == pytest.approx(fd, rel=1e-3, abs=1e-6)
+    # a sensible layout has a lower expected error than a crowded one, in the surrogate and in the real
+    # estimator's Monte Carlo alike
+    crowded = jnp.asarray(dir_from_azel(np.radians([0.0, 30, 60, 0, 30, 60]), np.radians([20.0, 20, 20, 50, 50, 50])))
+    assert float(f(look)) < float(f(crowded))
+    nm = NoiseModel(4.0, np.array([20.0, 30.0]))
+    med = []
+    for d in (np.asarray(look), np.asarray(crowded)):
+        az, el = azel_from_dir(d)
+        lay = Layout(tuple(f"A{i}_1" for i in range(6)), np.degrees(az) % 360, np.degrees(el))
+        est = doa_estimator(gaussian_template(60.0), lay, floor_dbm=-92.0)
+        med.append(np.median(run_mc(gain, d, nm, 300, seed=5, n_cands=500, estimator=est).error_deg))
+    assert med[0] < med[1]
+
+
+LOOK6 = dir_from_azel(np.radians([0.0, 72, 144, 216, 288, 0]), np.radians([20.0, 20, 20, 20, 20, 70]))
+
+
+def test_expected_error_optimum_beats_its_start_in_the_estimators_monte_carlo(spec):
+    # the default (expected-error) objective, from a lopsided start: the optimised layout must have a lower
+    # median error than the start under the real flight estimator (wi2sar.doa), fixed seeds, flight-like noise
+    from wi2sar.array.beam import gaussian_template
+    from wi2sar.array.layout import Layout
+    from wi2sar.array.montecarlo import NoiseModel, doa_estimator, run_mc
+
+    az = np.array([0.0, 40.0, 80.0, 20.0, 60.0, 100.0])
+    el = np.array([5.0, 5.0, 5.0, 35.0, 35.0, 35.0])
+    start = Layout(tuple(f"A{i}_1" for i in range(6)), az, el)
+    obj = Objective(n_dirs=120, n_truth_amb=40, n_cand_amb=120, surrogate_truths=48, surrogate_cands=400,
+                    sigma_db=4.0, margin_db=28.0)
+    layout, rep = optimize_layout(spec, gaussian_gain_fn(60.0), 6, steps=80, objective=obj, init=start,
+                                  progress=False)
+    assert rep["after"]["constraints"]["ok"]
+    assert rep["after"]["expected_error_deg"] < rep["before"]["expected_error_deg"]
+    nm = NoiseModel(4.0, np.array([20.0, 28.0, 36.0]))
+    med = {}
+    for name, lay in (("start", start), ("opt", layout)):
+        est = doa_estimator(gaussian_template(60.0), lay, floor_dbm=-92.0)
+        med[name] = np.median(run_mc(gaussian_gain_fn(60.0), lay.look_dirs(), nm, 400, seed=11, n_cands=500,
+                                     estimator=est).error_deg)
+    assert med["opt"] < 0.8 * med["start"], med

@@ -10,11 +10,12 @@ y_i > floor (else missing, as the 2024 logs' -92 floor), n_i ~ N(0, sigma^2), c 
   antennas follows the flights'.
 - u: uniform over the hemisphere below the lens (el 0..90 deg), or the flights' true body directions.
 
-Estimator: the project's :mod:`wi2sar.doa` direction finder when present, else (and by default, so that the
-layout comparison isolates the layout) a grid maximum-likelihood search with the same offset elimination
-as the bound plus the censoring term: cost_k = sum_heard w (y - g_k - c_k)^2 + sum_unheard w (g_k + c_k -
-floor)_+^2, c_k the de-meaned level. Scores as docs/conventions.md: error = great-circle angle, ambiguous =
-PR <= 0. Trials are sharded over all local devices (:mod:`wi2sar.array.sharding`).
+Estimator: a grid maximum-likelihood search by default (fast; the same offset elimination as the bound plus
+the censoring term: cost_k = sum_heard w (y - g_k - c_k)^2 + sum_unheard w (g_k + c_k - floor)_+^2, c_k the
+de-meaned level), or, with ``estimator=doa_estimator(template, layout)``, the flight estimator itself
+(:class:`wi2sar.doa.DirectionFinder`: single-snapshot masked correlation, 45-deg cone, refinement) on the very
+same simulated snapshots; the layout study reports the latter. Scores as docs/conventions.md: error =
+great-circle angle, ambiguous = PR <= 0. Trials are sharded over all local devices (:mod:`wi2sar.array.sharding`).
 """
 
 from __future__ import annotations

@@ -41,6 +41,7 @@ from wi2sar.array.ambiguity import ambiguity, far_mask, posterior_error
 from wi2sar.array.beam import GainFn, ModelBeam, model_gain_fn, template_gain_fn
 from wi2sar.array.bound import aggregate_rad, bound_map, heard_weights, hemisphere_grid, summary_deg
 from wi2sar.array.layout import Layout
+from wi2sar.array.surrogate import draw, expected_error
 from wi2sar.errors import UserError
 from wi2sar.frames import azel_from_dir, dir_from_azel, rotation_from_euler
 
@@ -63,13 +64,18 @@ class Constraints:
 @dataclass(frozen=True)
 class Objective:
     """Weights and grids of the objective. sigma_db: RSS noise; margin_db: on-axis link margin above the
-    receiver floor (None: every antenna heard); power: power mean of the bound over the hemisphere."""
+    receiver floor (None: every antenna heard); power: power mean of the bound over the hemisphere.
 
-    sigma_db: float = 2.0
-    margin_db: float | None = 25.0
+    Defaults are the flight level: sigma 5.55 dB and median margin 28.7 dB are the fit on the flight residuals
+    (:func:`wi2sar.array.montecarlo.fit_flight_noise`) against the model template of the paper lens, and the
+    objective is led by the estimator's expected error at that noise (:mod:`wi2sar.array.surrogate`), with a
+    light Fisher-bound term and a small ambiguity term (design/layout_study.md)."""
+
+    sigma_db: float = 5.55
+    margin_db: float | None = 28.7
     prior_deg: float = 60.0
     power: float = 2.0
-    ambiguity_weight_deg: float = 10.0
+    ambiguity_weight_deg: float = 2.0
     exclude_deg: float = 30.0
     tau: float = 0.02
     n_dirs: int = 400
@@ -80,6 +86,21 @@ class Objective:
     censor: bool = False  # posterior error: antennas below the floor (margin_db) carry no signal
     focus_el_deg: tuple[float, float] | None = None  # truth depression band where targets are (e.g. (20, 70))
     out_of_focus_weight: float = 1.0  # weight of truths outside focus_el_deg (1 = uniform over the hemisphere)
+    bound_weight: float = 0.1  # weight of the Fisher-bound term (deg per deg)
+    # expected error of the soft flight estimator under sampled noise (:mod:`wi2sar.array.surrogate`), deg/deg
+    surrogate_weight: float = 1.0
+    surrogate_truths: int = 128  # fresh uniform truths per step
+    surrogate_samples: int = 2  # noise draws per truth
+    surrogate_cands: int = 1000  # search grid of the soft estimator
+    surrogate_temperature: float = 0.01  # soft-argmax temperature on the correlation
+    surrogate_cap_deg: float = 45.0  # per-candidate error f(a) = cap tanh(a / cap): tracks the median
+    cone_deg: float | None = 45.0  # the estimator's search cone around the power centroid (None: hemisphere)
+    margin_samples_db: tuple[float, ...] | None = None  # link margins to resample (default: margin_db)
+
+
+# The objective before the expected-error surrogate: RMS Fisher bound + ambiguity at a lab-like 2 dB.
+BOUND_OBJECTIVE = Objective(sigma_db=2.0, margin_db=25.0, ambiguity_weight_deg=10.0, bound_weight=1.0,
+                            surrogate_weight=0.0)
 
 
 @dataclass
@@ -234,8 +255,23 @@ def lens_gain(problem: Problem, lens) -> GainFn:
     return lambda dd, uu: problem.gain(lens, dd, uu)
 
 
+def _surrogate_margins(problem: Problem):
+    """(margins (S,) dB to resample, reference on-axis gain or None). With lens params being optimised the margins
+    refer to the starting lens's on-axis gain, so that a lens trading gain for beamwidth loses margin."""
+    o = problem.objective
+    margins = np.asarray(o.margin_samples_db if o.margin_samples_db is not None else
+                         [o.margin_db if o.margin_db is not None else 40.0], float)
+    peak_ref = None
+    if problem.model is not None and o.surrogate_weight:
+        g0 = lens_gain(problem, {k: jnp.asarray(v) for k, v in problem.model.params.items()})
+        z = jnp.asarray([[0.0, 0.0, 1.0]])
+        peak_ref = float(g0(z, z)[0, 0])
+    return margins, peak_ref
+
+
 def make_loss(problem: Problem):
-    """Jittable ``loss(raw, penalty_weight) -> (total, parts dict)``."""
+    """Jittable ``loss(raw, penalty_weight, key=None) -> (total, parts dict)``; ``key`` draws the surrogate's
+    truths and noise (a fixed key when None)."""
     o, c = problem.objective, problem.constraints
     u = jnp.asarray(hemisphere_grid(o.n_dirs))
     ua = hemisphere_grid(o.n_truth_amb)
@@ -246,8 +282,10 @@ def make_loss(problem: Problem):
     ua, va = jnp.asarray(ua), jnp.asarray(va)
     prior = np.radians(o.prior_deg)
     censor = o.censor and o.margin_db is not None
+    cands = jnp.asarray(hemisphere_grid(o.surrogate_cands))
+    margins, peak_ref = _surrogate_margins(problem)
 
-    def loss(raw, penalty_weight):
+    def loss(raw, penalty_weight, key=None):
         d, lens = decode(raw, c, problem.model)
         gfn = lens_gain(problem, lens)
         b = bound_map(gfn, d, u, o.sigma_db, prior, o.margin_db).bound_rad
@@ -259,9 +297,18 @@ def make_loss(problem: Problem):
             glob = jnp.degrees(jnp.sum(wa * pe**o.global_power) ** (1.0 / o.global_power))
         else:
             glob = jnp.zeros(())
+        if o.surrogate_weight:
+            k = jax.random.PRNGKey(0) if key is None else key
+            dr = draw(k, o.surrogate_truths, o.surrogate_samples, d.shape[0], margins)
+            sur = jnp.mean(expected_error(gfn, d, dr, cands, o.sigma_db, temperature=o.surrogate_temperature,
+                                          cone_deg=o.cone_deg, cap_deg=o.surrogate_cap_deg, peak_ref_db=peak_ref))
+        else:
+            sur = jnp.zeros(())
         pen = spacing_penalty(d, c.min_spacing_deg)
-        total = bound_deg + o.ambiguity_weight_deg * amb + o.global_weight * glob + penalty_weight * pen
-        return total, {"bound_deg": bound_deg, "ambiguity": amb, "global_deg": glob, "spacing_penalty": pen}
+        total = (o.bound_weight * bound_deg + o.ambiguity_weight_deg * amb + o.global_weight * glob
+                 + o.surrogate_weight * sur + penalty_weight * pen)
+        return total, {"bound_deg": bound_deg, "ambiguity": amb, "global_deg": glob, "surrogate_deg": sur,
+                       "spacing_penalty": pen}
 
     return loss
 
@@ -273,25 +320,34 @@ def evaluate(problem: Problem, look_dirs_body, lens=None, n_dirs: int = 900) -> 
     if core is None:  # one compilation per problem and grid size (before/after, several layouts)
         u, ua, va = hemisphere_grid(n_dirs), hemisphere_grid(300), hemisphere_grid(1500)
         mask = far_mask(ua, va, o.exclude_deg)
+        margins, peak_ref = _surrogate_margins(problem)
 
         @jax.jit
-        def core(d, lens):
+        def core(d, lens, key):  # key an argument: constant-folding the draws would slow the compile
             gfn = lens_gain(problem, lens)
             b = bound_map(gfn, d, u, o.sigma_db, np.radians(o.prior_deg), o.margin_db).bound_rad
             pe = posterior_error(gfn, d, ua, hemisphere_grid(600), o.sigma_db)
-            return b, ambiguity(gfn, d, ua, va, mask), pe
+            ee = jnp.zeros(())
+            if o.surrogate_weight:
+                dr = draw(key, 256, 2, d.shape[0], margins)
+                ee = jnp.mean(expected_error(gfn, d, dr, jnp.asarray(hemisphere_grid(o.surrogate_cands)),
+                                             o.sigma_db, temperature=o.surrogate_temperature, cone_deg=o.cone_deg,
+                                             cap_deg=o.surrogate_cap_deg, peak_ref_db=peak_ref))
+            return b, ambiguity(gfn, d, ua, va, mask), pe, ee
 
         problem.cache[("evaluate", n_dirs)] = core
-    b, a, pe = core(jnp.asarray(look_dirs_body), lens)
+    # fixed draws (key 12345), never the optimiser's (fold_in(PRNGKey(seed), step))
+    b, a, pe, ee = core(jnp.asarray(look_dirs_body), lens, jax.random.PRNGKey(12345))
     a = np.asarray(a)
     return {"bound": summary_deg(b), "objective_bound_deg": float(np.degrees(aggregate_rad(b, o.power))),
             "ambiguity_mean": float(a.mean()), "ambiguity_p90": float(np.percentile(a, 90)),
             "posterior_rms_deg": float(np.degrees(np.sqrt(np.mean(np.asarray(pe) ** 2)))),
+            "expected_error_deg": float(ee),
             "constraints": check_layout(np.asarray(look_dirs_body), problem.constraints)}
 
 
 def optimize_dirs(problem: Problem, init_dirs: np.ndarray, steps: int = 300, learning_rate: float = 0.03,
-                  penalty_weight: float = 1e3, progress: bool = True, desc: str = "layout"):
+                  penalty_weight: float = 1e3, progress: bool = True, desc: str = "layout", seed: int = 0):
     """Run Adam from ``init_dirs`` (N, 3) body frame. Returns (look_dirs (N, 3) np, lens params, history)."""
     from tqdm.auto import tqdm
 
@@ -301,9 +357,11 @@ def optimize_dirs(problem: Problem, init_dirs: np.ndarray, steps: int = 300, lea
     state = opt.init(raw)
     loss = make_loss(problem)
 
+    key0 = jax.random.PRNGKey(seed)
+
     @jax.jit
-    def step(raw, state, w):
-        (val, parts), grads = jax.value_and_grad(loss, has_aux=True)(raw, w)
+    def step(raw, state, w, k):
+        (val, parts), grads = jax.value_and_grad(loss, has_aux=True)(raw, w, jax.random.fold_in(key0, k))
         updates, state = opt.update(grads, state, raw)
         return optax.apply_updates(raw, updates), state, val, parts
 
@@ -313,12 +371,13 @@ def optimize_dirs(problem: Problem, init_dirs: np.ndarray, steps: int = 300, lea
     k = 0
     while True:
         for _ in range(steps - k):
-            raw, state, val, parts = step(raw, state, w)
+            raw, state, val, parts = step(raw, state, w, k)
             history.append(float(val))
             k += 1
             bar.update(1)
             if k % 10 == 0:
-                bar.set_postfix(bound=f"{float(parts['bound_deg']):.2f}", amb=f"{float(parts['ambiguity']):.3f}")
+                bar.set_postfix(bound=f"{float(parts['bound_deg']):.2f}", amb=f"{float(parts['ambiguity']):.3f}",
+                                err=f"{float(parts['surrogate_deg']):.2f}")
         d, _ = decode(raw, c, problem.model)
         if check_layout(np.asarray(d), c, tol_deg=0.0)["ok"] or w > 1e9:
             break
@@ -364,7 +423,7 @@ def optimize_layout(spec, template, n_antennas: int, *, steps: int = 300, learni
         d0 = initial_dirs(n_antennas, c, seed)
     lens0 = None if model is None else dict(model.params)
     before = evaluate(problem, d0, lens0)
-    d, lens, history = optimize_dirs(problem, d0, steps, learning_rate, progress=progress)
+    d, lens, history = optimize_dirs(problem, d0, steps, learning_rate, progress=progress, seed=seed)
     after = evaluate(problem, d, lens)
     d_lens = d @ rot  # body -> lens
     az, el = azel_from_dir(d_lens)
@@ -392,5 +451,5 @@ def problem_for(spec, template, constraints: Constraints | None = None, objectiv
                    objective or Objective(), model, rot)
 
 
-__all__ = ["Constraints", "Objective", "ModelBeam", "Problem", "optimize_layout", "evaluate", "check_layout",
-           "constraints_for", "element_spacing_deg", "assign_nics", "problem_for", "layout_dirs_body"]
+__all__ = ["Constraints", "Objective", "BOUND_OBJECTIVE", "ModelBeam", "Problem", "optimize_layout", "evaluate",
+           "check_layout", "constraints_for", "element_spacing_deg", "assign_nics", "problem_for", "layout_dirs_body"]

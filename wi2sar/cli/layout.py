@@ -5,6 +5,11 @@
 
 ``--template`` is a wi2sar-template/1 file, or ``gaussian:HPBW_DEG`` for an analytic beam, or ``model`` to
 optimise the lens's contrast scale and element exponent jointly through the optics model.
+
+The objective is the flight estimator's expected error at the flight noise level (:mod:`wi2sar.array.surrogate`)
+plus a light Fisher-bound and ambiguity term. Noise: by default sigma and the link-margin distribution are
+fitted on the shared flight residuals against the given template (the Objective defaults when that data is
+absent); ``--sigma-db`` / ``--margin-db`` override them.
 """
 
 from __future__ import annotations
@@ -27,13 +32,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     o.add_argument("--steps", type=int, default=300, help="Adam steps (default 300)")
     o.add_argument("--lr", type=float, default=0.03, help="Adam learning rate (default 0.03)")
     o.add_argument("--seed", type=int, default=0)
-    o.add_argument("--sigma-db", type=float, default=2.0, help="RSS noise std in the bound (dB, default 2)")
-    o.add_argument("--margin-db", type=float, default=25.0,
-                   help="on-axis level above the receiver floor; weaker antennas count as unheard (default 25; "
-                        "<= 0: all heard)")
-    o.add_argument("--ambiguity-weight", type=float, default=10.0, help="deg of objective per unit correlation")
+    o.add_argument("--sigma-db", type=float, default=None,
+                   help="RSS noise std (dB; default: fitted on the flight residuals against the template)")
+    o.add_argument("--margin-db", type=float, default=None,
+                   help="on-axis level above the receiver floor; weaker antennas count as unheard (default: the "
+                        "flights' margin distribution; <= 0: all heard)")
+    o.add_argument("--surrogate-weight", type=float, default=1.0,
+                   help="weight of the estimator's expected error at the noise level (deg per deg, default 1)")
+    o.add_argument("--bound-weight", type=float, default=0.1, help="weight of the RMS Fisher bound (default 0.1)")
+    o.add_argument("--ambiguity-weight", type=float, default=2.0, help="deg of objective per unit correlation "
+                   "(default 2)")
     o.add_argument("--global-weight", type=float, default=0.0,
-                   help="weight of the posterior-RMS (global error) term; 5 suits flight-like noise (default 0)")
+                   help="weight of the posterior-RMS (global error) term (default 0)")
     o.add_argument("--min-el-deg", type=float, default=-15.0,
                    help="horizon limit: no antenna looks above the horizon by more than -this (default -15)")
     o.add_argument("--mount-keepout-deg", type=float, default=15.0,
@@ -67,6 +77,30 @@ def _template_arg(text: str, spec):
     return load_template(text), None
 
 
+def _flight_noise(template, model) -> dict:
+    """Flight-fitted sigma and margins against the template (or the model at its start params); {} without data."""
+    import numpy as np
+
+    from wi2sar.array.montecarlo import FLIGHT_SUBSET, fit_flight_noise
+
+    if not FLIGHT_SUBSET.is_file():
+        return {}
+    if model is not None:
+        from wi2sar.array.beam import model_gain_fn
+
+        g = model_gain_fn(model.pattern_db)
+        gain = lambda d, u: g(model.params, d, u)  # noqa: E731
+    elif callable(template):
+        gain = template
+    else:
+        from wi2sar.array.beam import template_gain_fn
+
+        gain = template_gain_fn(template)
+    nm = fit_flight_noise(gain)
+    return {"sigma_db": float(nm.sigma_db), "margin_db": float(np.median(nm.margin_db)), "source": nm.source,
+            "margin_samples_db": tuple(float(x) for x in np.percentile(nm.margin_db, np.linspace(2, 98, 25)))}
+
+
 def _optimize(args: argparse.Namespace) -> int:
     from wi2sar.array.layout import load_layout
     from wi2sar.array.optimize import Objective, constraints_for, optimize_layout, problem_for
@@ -75,13 +109,20 @@ def _optimize(args: argparse.Namespace) -> int:
 
     if args.steps < 1:
         raise UserError(f"--steps {args.steps}: expected a positive number of steps")
-    if args.sigma_db <= 0:
+    if args.sigma_db is not None and args.sigma_db <= 0:
         raise UserError(f"--sigma-db {args.sigma_db}: expected a positive noise std in dB")
     spec = load_lens(args.lens)
     template, model = _template_arg(args.template, spec)
     cons = constraints_for(spec, args.min_el_deg, args.mount_keepout_deg)
-    obj = Objective(sigma_db=args.sigma_db, margin_db=args.margin_db if args.margin_db > 0 else None,
-                    ambiguity_weight_deg=args.ambiguity_weight, global_weight=args.global_weight)
+    noise = _flight_noise(template, model) if args.sigma_db is None or args.margin_db is None else {}
+    sigma = args.sigma_db if args.sigma_db is not None else noise.get("sigma_db", Objective.sigma_db)
+    margin = args.margin_db if args.margin_db is not None else noise.get("margin_db", Objective.margin_db)
+    obj = Objective(sigma_db=sigma, margin_db=margin if margin > 0 else None,
+                    margin_samples_db=noise.get("margin_samples_db") if args.margin_db is None else None,
+                    ambiguity_weight_deg=args.ambiguity_weight, global_weight=args.global_weight,
+                    bound_weight=args.bound_weight, surrogate_weight=args.surrogate_weight)
+    if noise:
+        print(f"noise: sigma {sigma:.2f} dB, median margin {margin:.1f} dB ({noise['source']})", file=sys.stderr)
     init = load_layout(args.init) if args.init else None
     layout, report = optimize_layout(spec, template, args.antennas, steps=args.steps, learning_rate=args.lr,
                                      seed=args.seed, constraints=cons, objective=obj, model=model, init=init,
@@ -111,6 +152,9 @@ def _optimize(args: argparse.Namespace) -> int:
         print(f"  bound median {b0['median_deg']:.2f} -> {b1['median_deg']:.2f} deg, p90 {b0['p90_deg']:.2f} -> "
               f"{b1['p90_deg']:.2f} deg; ambiguity {report['before']['ambiguity_mean']:.3f} -> "
               f"{report['after']['ambiguity_mean']:.3f}; constraints ok: {report['after']['constraints']['ok']}")
+        if obj.surrogate_weight:
+            print(f"  estimator's expected error at {sigma:.2f} dB: {report['before']['expected_error_deg']:.2f} -> "
+                  f"{report['after']['expected_error_deg']:.2f} deg (capped at {obj.surrogate_cap_deg:g})")
         if report["lens_params"]:
             print(f"  lens params: {report['lens_params']}")
         sys.stdout.flush()
