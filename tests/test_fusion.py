@@ -167,3 +167,50 @@ def test_window_stats_level_consistency_and_steepness():
                           float("nan")) for k in range(4)]
     level, r, steep = window_stats(ring)
     assert np.isnan(level) and r == pytest.approx(np.sin(np.radians(40.0))) and steep == pytest.approx(np.pi / 2)
+
+
+def _reference_tick(state, vs, kappas, t_s, speed_ms, grid, params, outlier, radius_rad):
+    """The mission's fusion tick as it was written before ``robust_step``: one robust_loglik per estimate,
+    summed, then update and mode_direction."""
+    ll = 0.0
+    for v, k in zip(vs, kappas, strict=True):
+        ll = ll + F.robust_loglik(jnp.asarray(v, grid.dirs.dtype), k, grid, outlier)
+    state, _ = F.update(state, ll, t_s, speed_ms, grid, params)
+    d, mass = F.mode_direction(state.logp, grid, radius_rad)
+    return state, np.asarray(d, float), float(mass)
+
+
+@pytest.mark.parametrize("x64", [True, False])
+def test_robust_step_matches_the_per_estimate_formulas(x64):
+    """One jitted call per tick gives the old call-by-call answer: float64 to 1e-9 (posterior, direction, mass,
+    time, count), float32 to its round-off; ticks of 1-12 estimates, a gap reset and time running backwards."""
+    import jax
+
+    from wi2sar.mission.estimation import _padded_rows
+
+    rng = np.random.default_rng(7)
+    obs = _far_pattern(rng, 120)
+    sizes = rng.integers(1, 13, 24)
+    times = np.cumsum(rng.uniform(0.1, 1.5, 24))
+    times[10:] += 30.0  # a gap > max_gap_s: both reset
+    times[16] = times[15] - 5.0  # backwards beyond clock jitter: both reset
+    with jax.enable_x64(x64):
+        dtype = jnp.float64 if x64 else jnp.float32
+        grid = F.make_grid(400, dtype=dtype)
+        p = F.FusionParams(max_gap_s=20.0, range_m=25.0)
+        ref = new = F.init(grid)
+        tol = 1e-9 if x64 else 1e-4
+        row = 0
+        for m, t in zip(sizes, times, strict=True):
+            vs = obs[row:row + m] if row + m <= len(obs) else obs[:m]
+            row += m
+            kap = list(12.0 * rng.uniform(0.05, 1.0, m) ** 2)
+            speed = float(rng.uniform(0, 4))
+            ref, d_ref, mass_ref = _reference_tick(ref, vs, kap, float(t), speed, grid, p, 0.2, np.radians(30.0))
+            dirs, kp = _padded_rows(list(vs), kap, np.dtype(dtype))
+            out = F.robust_step(new, dirs, kp, int(m), float(t), speed, grid, p, np.radians(30.0), outlier=0.2)
+            new, d_new, mass_new = F.unpack_step(np.asarray(out))
+            assert np.max(np.abs(np.asarray(ref.logp, float) - new.logp)) < tol
+            assert np.max(np.abs(d_ref - d_new)) < tol * 1e-2 and abs(mass_ref - mass_new) < tol * 1e-2
+            assert float(ref.t_s) == float(new.t_s) and int(ref.n) == int(new.n)
+        assert int(new.n) < len(sizes)  # the resets happened

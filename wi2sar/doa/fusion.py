@@ -15,6 +15,7 @@ Hand-written because no library offers a jit-friendly histogram filter on the sp
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -90,11 +91,7 @@ def mean_direction(logp, dirs):
     return m / jnp.linalg.norm(m)
 
 
-@jax.jit
-def mode_direction(logp, grid: FusionGrid, radius_rad=0.5):
-    """(direction (3,), mass): posterior mean of the cap of ``radius_rad`` around the most probable grid
-    direction, and the posterior mass in that cap (1 = concentrated). On a multi-modal posterior the plain mean
-    lies between the modes (toward straight down on the lower hemisphere); the cap mean stays on one."""
+def _mode(logp, grid: FusionGrid, radius_rad=0.5):
     p = jax.nn.softmax(logp)
     k = jnp.argmax(logp)
     cap = grid.cos[k] >= jnp.cos(radius_rad)
@@ -104,10 +101,15 @@ def mode_direction(logp, grid: FusionGrid, radius_rad=0.5):
 
 
 @jax.jit
-def update(state: FusionState, loglik, t_s, speed_ms, grid: FusionGrid, params: FusionParams,
-           log_prior=None):
-    """One causal step. loglik: (K,) log-likelihood of the new snapshot over ``grid.dirs``; t_s: its time (s);
-    speed_ms: vehicle ground speed. Returns (new state, (3,) posterior-mean NED direction)."""
+def mode_direction(logp, grid: FusionGrid, radius_rad=0.5):
+    """(direction (3,), mass): posterior mean of the cap of ``radius_rad`` around the most probable grid
+    direction, and the posterior mass in that cap (1 = concentrated). On a multi-modal posterior the plain mean
+    lies between the modes (toward straight down on the lower hemisphere); the cap mean stays on one."""
+    return _mode(logp, grid, radius_rad)
+
+
+def _step(state: FusionState, loglik, t_s, speed_ms, grid: FusionGrid, params: FusionParams, log_prior=None):
+    """The body of :func:`update` (traced inside its callers' jit): (new state, (K,) normalized log-posterior)."""
     dt = t_s - state.t_s
     # time running backwards by more than clock jitter (1 s; float32 rounds large timestamps) also resets
     fresh = (state.n == 0) | ~(dt >= -1.0) | (dt > params.max_gap_s)
@@ -123,7 +125,42 @@ def update(state: FusionState, loglik, t_s, speed_ms, grid: FusionGrid, params: 
     post = pred + params.beta * loglik
     post = post - jax.scipy.special.logsumexp(post)
     new = FusionState(post, jnp.asarray(t_s, state.t_s.dtype), jnp.where(fresh, 1, state.n + 1).astype(jnp.int32))
+    return new, post
+
+
+@jax.jit
+def update(state: FusionState, loglik, t_s, speed_ms, grid: FusionGrid, params: FusionParams,
+           log_prior=None):
+    """One causal step. loglik: (K,) log-likelihood of the new snapshot over ``grid.dirs``; t_s: its time (s);
+    speed_ms: vehicle ground speed. Returns (new state, (3,) posterior-mean NED direction)."""
+    new, post = _step(state, loglik, t_s, speed_ms, grid, params, log_prior)
     return new, mean_direction(post, grid.dirs)
+
+
+@partial(jax.jit, static_argnames=("outlier",))
+def robust_step(state: FusionState, dirs, kappa, count, t_s, speed_ms, grid: FusionGrid, params: FusionParams,
+                radius_rad, outlier: float = 0.2) -> jax.Array:
+    """One tick of the mission's fusion in one call: :func:`robust_loglik` of the first ``count`` rows of dirs
+    (M, 3) NED unit vectors with concentrations kappa (M,) (rows past ``count`` are padding), summed in row
+    order, then :func:`update` and :func:`mode_direction` (cap ``radius_rad``). The same formulas as calling
+    those one by one, packed into one (K + 6,) array so the caller converts to numpy once: [logp (K), t_s, n,
+    direction (3), mass]; :func:`unpack_step` splits it."""
+
+    def add(i, acc):
+        return acc + robust_loglik(dirs[i], kappa[i], grid, outlier)
+
+    ll = jax.lax.fori_loop(0, count, add, jnp.zeros_like(state.logp))
+    new, post = _step(state, ll, t_s, speed_ms, grid, params)
+    d, mass = _mode(post, grid, radius_rad)
+    tail = jnp.stack([new.t_s, new.n.astype(post.dtype)])
+    return jnp.concatenate([post, tail, d, mass[None]])
+
+
+def unpack_step(out: np.ndarray) -> tuple[FusionState, np.ndarray, float]:
+    """(state with numpy leaves, direction (3,), mass) from :func:`robust_step`'s (K + 6,) output."""
+    k = out.shape[0] - 6
+    state = FusionState(out[:k], out[k].copy(), np.asarray(int(out[k + 1]), np.int32))
+    return state, out[k + 2:k + 5], float(out[k + 5])
 
 
 def update_estimate(state: FusionState, az_deg, el_deg, quat, t_s, speed_ms, grid: FusionGrid,

@@ -118,26 +118,27 @@ class Fusion:
 
     def update(self, target: bytes, ests: list[WorldEstimate], speed_ms: float) -> WorldEstimate:
         """Fuse the estimates of one tick (summed log-likelihoods at the latest time) into ``target``'s state."""
-        import jax.numpy as jnp
-
         st = self.states.get(target) or self.f.init(self.grid)
-        ll = 0.0
-        for est in ests:
-            kappa = self.kappa * max(est.quality, 0.05) ** 2
-            v = jnp.asarray(est.v_ned, self.grid.dirs.dtype)
-            ll = ll + (self.f.robust_loglik(v, kappa, self.grid, self.outlier) if self.robust
-                       else self.f.estimate_loglik(v, kappa, self.grid))
+        kappa = [self.kappa * max(est.quality, 0.05) ** 2 for est in ests]
         last = ests[-1]
-        st, mean = self.f.update(st, ll, last.t_s, float(speed_ms), self.grid, self.params)
-        self.states[target] = st
-        if self.robust:
-            d, mass = self.f.mode_direction(st.logp, self.grid, self.cap_rad)
-            v, r = np.asarray(d, float), float(mass)
+        if self.robust:  # one jitted call and one device->host copy per tick (fusion.robust_step)
+            dirs, kap = _padded_rows([e.v_ned for e in ests], kappa, np.dtype(self.grid.dirs.dtype))
+            out = self.f.robust_step(st, dirs, kap, len(ests), last.t_s, float(speed_ms), self.grid, self.params,
+                                     self.cap_rad, outlier=self.outlier)
+            st, v, r = self.f.unpack_step(np.asarray(out))
+            v = v.astype(float)
         else:
+            import jax.numpy as jnp
+
+            ll = 0.0
+            for est, k in zip(ests, kappa, strict=True):
+                ll = ll + self.f.estimate_loglik(jnp.asarray(est.v_ned, self.grid.dirs.dtype), k, self.grid)
+            st, mean = self.f.update(st, ll, last.t_s, float(speed_ms), self.grid, self.params)
             # the posterior's mean resultant length (1 = concentrated); a broad posterior's mean points down
             v = np.asarray(mean, float)
             p = np.exp(np.asarray(st.logp, float) - np.max(np.asarray(st.logp, float)))
             r = float(np.linalg.norm((p / p.sum()) @ np.asarray(self.grid.dirs, float)))
+        self.states[target] = st
         b, e = bearing_from_world_dir(v)
         win = [w for w in self.windows.get(target, []) if last.t_s - w.t_s <= self.window_s] + list(ests)
         self.windows[target] = win
@@ -149,6 +150,17 @@ class Fusion:
         self.states.pop(target, None)
         self.latest.pop(target, None)
         self.windows.pop(target, None)
+
+
+def _padded_rows(vs: list, kappa: list[float], dtype: np.dtype) -> tuple[np.ndarray, np.ndarray]:
+    """Directions (M, 3) and concentrations (M,) as ``dtype`` arrays padded to M = max(8, next power of two), so
+    the jitted fusion step compiles once per size class (rows past the real ones are zeros, never read)."""
+    m = max(8, 1 << (len(vs) - 1).bit_length())
+    dirs = np.zeros((m, 3), dtype)
+    dirs[: len(vs)] = np.asarray(vs, float)
+    kap = np.zeros(m, dtype)
+    kap[: len(kappa)] = kappa
+    return dirs, kap
 
 
 def window_stats(ests: list[WorldEstimate]) -> tuple[float, float, float]:
