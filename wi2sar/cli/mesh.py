@@ -21,7 +21,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--pocket-depth-mm", type=float, default=None, help="pocket depth (default: 0.4 x skin)")
     p.add_argument("--mount-face-mm", type=float, default=0.0,
                    help="diameter of a flat mounting face on top (lens frame -z); 0: none (default)")
-    p.add_argument("--slice", action="store_true", help="slice with PrusaSlicer and report print time/filament")
+    p.add_argument("--slice", action="store_true",
+                   help="slice the written mesh with PrusaSlicer (the 15 cm default lens: 24-48 min on 2 busy "
+                        "cores) and report print time, filament and slicer settings; G-code next to the mesh")
     p.add_argument("--no-picture", action="store_true", help="skip the cut-away PNG")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object on stdout")
     p.set_defaults(func=_run)

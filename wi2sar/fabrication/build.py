@@ -272,7 +272,8 @@ def build_lens_mesh(spec: LensSpec, out_path: str | Path, options: BuildOptions 
     if opts.slice:
         from wi2sar.fabrication.slicer import slice_mesh
 
-        res = slice_mesh(out, str(out) + ".gcode", spec.fabrication.nozzle_m * 1e3, mat.filament_diameter_mm)
+        res = slice_mesh(out, str(out) + ".gcode", spec.fabrication.nozzle_m * 1e3, mat.filament_diameter_mm,
+                         density_g_cm3=mat.density_g_cm3, progress=opts.progress)
         slicer = res.to_dict()
     feats = {"pockets": [{"tag": p.tag, "centre_mm": [round(c, 3) for c in p.centre_mm],
                           "on_mount_face": p.on_mount_face} for p in pockets],

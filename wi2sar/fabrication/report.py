@@ -70,6 +70,8 @@ class PrintReport:
     def to_dict(self) -> dict:
         d = asdict(self)
         d["shells"] = [asdict(s) for s in self.shells]
+        if self.slicer:
+            d["slicer"] = {**self.slicer, "filament_to_mesh_volume": filament_to_mesh(self.slicer, self.volume_cm3)}
         return d
 
     def to_markdown(self) -> str:
@@ -86,9 +88,7 @@ class PrintReport:
                  f"cavities {self.checks.cavities}, degenerate faces {self.checks.degenerate_faces}",
                  f"- worst lattice shell error {_fmt(self.max_shell_error)}; built in {self.seconds:.1f} s"]
         if self.slicer:
-            s = self.slicer
-            lines.append(f"- PrusaSlicer: print time {s['print_time']}, filament {s['filament_mm'] / 1000:.1f} m "
-                         f"({s['filament_cm3']:.1f} cm3)")
+            lines += slicer_lines(self.slicer, self.volume_cm3)
         if self.picture:
             lines += ["", f"![cut-away]({Path(self.picture).name})"]
         lines += ["", "| r inner mm | r outer mm | target | achieved | error |", "|---|---|---|---|---|"]
@@ -97,6 +97,27 @@ class PrintReport:
             lines.append(f"| {s.r_inner_mm:.1f} | {s.r_outer_mm:.1f}{tag} | {s.target_fraction:.4f} | "
                          f"{s.achieved_fraction:.4f} | {s.error:+.4f} |")
         return "\n".join(lines) + "\n"
+
+
+def filament_to_mesh(slicer: dict, volume_cm3: float) -> float | None:
+    """The slicer's filament volume over the mesh volume (1 for a faithful 100 %-fill print)."""
+    return round(slicer["filament_cm3"] / volume_cm3, 4) if volume_cm3 > 0 else None
+
+
+def slicer_lines(slicer: dict, volume_cm3: float) -> list[str]:
+    """Markdown lines for a PrusaSlicer run (``SliceResult.to_dict()``)."""
+    s = slicer
+    mass = f", {s['filament_g']:.0f} g" if s.get("filament_g") else ""
+    ratio = filament_to_mesh(s, volume_cm3)
+    lines = [f"- PrusaSlicer: print time {s['print_time']} ({s['print_time_s'] / 3600:.1f} h), filament "
+             f"{s['filament_mm'] / 1000:.1f} m ({s['filament_cm3']:.1f} cm3{mass}"
+             + (f", {ratio:.3f} x the mesh volume" if ratio is not None else "") + ")"]
+    if "slicer_seconds" in s:
+        lines.append(f"- sliced by {s.get('slicer_version', 'PrusaSlicer')} in {s['slicer_seconds']:.0f} s, "
+                     f"G-code `{Path(s['gcode']).name}` ({s.get('gcode_bytes', 0) / 1e6:.1f} MB)")
+    if s.get("settings"):
+        lines.append(f"- slicer settings: `{' '.join(s['settings'])}`")
+    return lines
 
 
 def _fmt(x: float | None) -> str:
