@@ -2,7 +2,7 @@
 
     python design/mission_study.py run --scenario paper-forest-trial --runs 20 [--seed0 0] [--store DIR]
     python design/mission_study.py fidelity                # simulated vs real estimator PR on the artifact flights
-    python design/mission_study.py report [--baseline DIR]  # design/mission_study.json/.png/.md
+    python design/mission_study.py report [--baseline DIR] [--previous DIR]  # design/mission_study.json/.png/.md
 
 Each run is a full mission through the engine of ``wi2sar simulate`` (``wi2sar.sim.montecarlo.run_many``: frame
 bytes through the runtime, estimator, MAVLink vehicle); results are stored one JSON per seed under
@@ -129,7 +129,10 @@ ROWS = {"paper-large-area": [("all five found within 13.5 min (runs)", "all_five
                                ("located more than 15 m off (runs)", "error_over_15_m", "-")]}
 
 
-NOTES = """"before" for the forest is the code before these changes on the same radio world and loop (an A/B of the
+NOTES = """Columns: "before" (design/mission_study/before) is the code before the robust fusion; "previous"
+(design/mission_study/fusion-stop) is the robust fusion + RSS-gated stop (section "What changed" below); "after"
+is that plus the resume/loss/entry fixes of section "Resume, loss and entry" below.
+"before" for the forest is the code before the robust fusion on the same radio world and loop (an A/B of the
 guidance/fusion files only). "before" for the large area is an earlier run (06:57 UTC, older radio world): that
 flight is unguided (`guided = false`), so nothing below touches it (seeds 0 and 1 re-run with the before code on
 today's radio world give the very same discovery times as after); its before/after differences come from the
@@ -172,22 +175,61 @@ radio-world changes made in between.
   10 dB off its peak > 15 m from where the peak was heard, fly back there; silent spells are flown (back to the
   peak point, or on along the bearing for 10 s) instead of hovered; a dwell stop at the centroid of 20 near,
   >= 70-deg readings within 60 s (circling the phone). `wi2sar.mission.guide` sets these from the scenario.
+
+## Resume, loss and entry (forest, 20 seeds, after vs previous)
+
+- **Survey restart after a loss**: `MISSION_RATES_HZ` never requested MISSION_CURRENT, so the reported item stayed 0
+  and every resume after a lost approach was `max(0, first_wp_seq)`, the first survey waypoint (the sim, like
+  ArduPilot, flies to whatever MISSION_SET_CURRENT names): 230-250 s re-flown per loss. The mission now streams
+  MISSION_CURRENT at 2 Hz and resumes at the item the interrupted leg was flying to (`guide.resume_item`; what
+  ArduPilot does itself on re-entering AUTO). Alone (scratch, 20 seeds): located median / p90 315.2 / 597.6 ->
+  287.1 / 482.8 s; seed 2 634 -> 490 s.
+- **Entering guidance on an unusable estimate**: a target was queued whenever it had *any* fused estimate; the
+  guidance ignores estimates below `MIN_QUALITY` (0.35) and counts a stale one as its last, so the survey was
+  interrupted to hover: 21 of 26 guide entries started on such an estimate (scratch runs with the stream fix), 504 s
+  of zero-velocity hover in 20 runs, and seed 2 re-entered with an 18-s-old estimate and hovered 42 s into `lost`.
+  Now a target is queued only with a fused estimate <= 8 s old (`HOLD_AFTER_S`) and quality >= 0.35
+  (`guide.may_approach`); the survey leg flies on meanwhile (it often passes closer to the phone: seed 3's second
+  entry was 70 m out on the leg that passes 5 m from it). 85 s of hover in 20 runs and 1 loss (scratch runs with
+  the stream fix only: 504 s and 6 losses).
+- **A far phone gone quiet**: when the approach never heard a link good enough to descend on (peak < sensitivity +
+  12 dB) and the phone is silent, the drone coasts 10 s along the last bearing and gives up after 25 s
+  (`lost_far_after_s`, was 60 s of hover); the survey resumes at the interrupted leg and the target may be
+  re-approached 20 s later (was 60 s) with a fresh estimate. A phone heard near keeps the 60 s (coasting back to the
+  strongest-link point). Flying back to the first/strongest point first was not added: after a far loss the
+  resumed leg starts near it (scratch runs: seed 2 lost 19 m from its entry point, seed 3 36 m).
+- **Proven at ~155 s, first estimate at 308-320 s (seeds 11, 12)**: realistic, not a bug. Between proof and
+  300 s the aggregator emits 80 (seed 11) / 132 (seed 12) snapshots of the phone at 61-92 m / 61-103 m
+  horizontal (median 73 / 76 m) under canopy, and 68 + 9 / 122 + 9 of them carry only 1-2 chains; the estimator
+  needs >= 3 chains for a score (fewer: the power-centroid direction with NaN quality, which `Estimator.world`
+  drops), leaving 3 / 1 usable snapshots. The survey flies on, the phone loses the beacons (200 / 211 s) and
+  re-associates when the next leg comes back (297 / 308 s). Using the 1-2-chain centroid directions (antenna look
+  directions, ~36 deg apart) as weak estimates is the open lever (wi2sar.mission.estimation).
+- **Error**: the stop rule is unchanged; the entry and loss changes move the approach paths, and two seeds now stop
+  11.5-11.8 m from the phone (13: at 26 m while descending past it; 18: 10-13 m past it at 2.5 m/s, readings at
+  82 deg where the true depression is 62-68 deg) -- the estimator's depression noise near the phone, which the
+  RSS cannot resolve (25.5 vs 27.8 m slant: 0.7 dB). Capping the speed at 1.5 m/s with a near link was tried
+  (20 seeds: error p90 8.7 m, located p90 406.5 s: worse) and dropped.
 """
 
 
-def write_markdown(after: dict, before: dict) -> str:
+def write_markdown(after: dict, before: dict, previous: dict | None = None) -> str:
     lines = ["# Mission study: the paper's two trials over many seeds", "",
-             "Generated by `python design/mission_study.py report --baseline DIR` from the per-seed results in",
-             "`design/mission_study/` (after) and the baseline store (before); every run is a full simulated mission",
-             "through `wi2sar.sim.montecarlo.run_many` (the engine of `wi2sar simulate`), seeds 0..N-1.", ""]
+             "Generated by `python design/mission_study.py report --baseline DIR --previous DIR` from the per-seed",
+             "results in `design/mission_study/` (after) and the baseline stores (before, previous); every run is a",
+             "full simulated mission through `wi2sar.sim.montecarlo.run_many` (the engine of `wi2sar simulate`),",
+             "seeds 0..N-1.", ""]
     for name, rows in ROWS.items():
         if name not in after:
             continue
         a, b = after[name], before.get(name)
+        p = None if previous is None else previous.get(name)
+        mid = " previous |" if previous is not None else ""
         lines += [f"## {name} ({a['runs']} seeds)", "",
-                  "| figure | paper | before | after |", "|---|---|---|---|"]
+                  f"| figure | paper | before |{mid} after |", "|---|---|---|" + ("---|" if mid else "") + "---|"]
         for label, key, paper in rows:
-            lines.append(f"| {label} | {paper} | {_cell(b[key]) if b else '-'} | {_cell(a[key])} |")
+            pc = (f" {_cell(p[key]) if p else '-'} |") if previous is not None else ""
+            lines.append(f"| {label} | {paper} | {_cell(b[key]) if b else '-'} |{pc} {_cell(a[key])} |")
         lines.append("")
     return "\n".join(lines) + "\n" + NOTES
 
@@ -199,8 +241,9 @@ def cmd_report(args) -> None:
     from wi2sar.sim.montecarlo import summarize
 
     base = Path(args.baseline) if args.baseline else None
+    prev = Path(args.previous) if args.previous else None
     report = {}
-    after, before = {}, {}
+    after, before, previous = {}, {}, ({} if prev is not None else None)
     fig, axes = plt.subplots(1, 4, figsize=(18, 4))
     for name in PAPER:
         runs = _load(STORE, name)
@@ -211,6 +254,8 @@ def cmd_report(args) -> None:
         after[name] = s["outcomes"] = outcomes(name, runs)
         if base is not None and _load(base, name):
             before[name] = s["baseline_outcomes"] = outcomes(name, _load(base, name))
+        if prev is not None and _load(prev, name):
+            previous[name] = s["previous_outcomes"] = outcomes(name, _load(prev, name))
         report[name] = s
     if (STORE / "fidelity.json").is_file():
         f = json.loads((STORE / "fidelity.json").read_text())
@@ -228,7 +273,7 @@ def cmd_report(args) -> None:
         axes[1].axvline(39.8, color="r", ls="--", label="paper mean: 39.8 s")
         axes[1].set(xlabel="discovery latency (s)", title="large area: in range -> proven")
         axes[1].legend(fontsize=8)
-    for store, ls, tag in ((STORE, "-", "after"), (base, ":", "before")):
+    for store, ls, tag in ((STORE, "-", "after"), (prev, "--", "previous"), (base, ":", "before")):
         fo = _load(store, "paper-forest-trial") if store is not None else []
         if not fo:
             continue
@@ -250,8 +295,8 @@ def cmd_report(args) -> None:
     fig.tight_layout()
     fig.savefig(ROOT / "design" / "mission_study.png", dpi=110)
     (ROOT / "design" / "mission_study.json").write_text(json.dumps(report, indent=1) + "\n")
-    (ROOT / "design" / "mission_study.md").write_text(write_markdown(after, before))
-    print(write_markdown(after, before))
+    (ROOT / "design" / "mission_study.md").write_text(write_markdown(after, before, previous))
+    print(write_markdown(after, before, previous))
 
 
 def main() -> None:
@@ -267,6 +312,7 @@ def main() -> None:
     f.add_argument("--seeds", type=int, default=5)
     rp = sub.add_parser("report")
     rp.add_argument("--baseline", help="store of an earlier code version, shown as 'before' in the .md table")
+    rp.add_argument("--previous", help="store of an intermediate code version, shown as 'previous' between them")
     args = ap.parse_args()
     {"run": cmd_run, "fidelity": cmd_fidelity, "report": cmd_report}[args.cmd](args)
 

@@ -238,3 +238,27 @@ def test_circling_the_phone_with_steep_but_not_vertical_readings_stops_at_the_ce
             assert k == 19 and cmd.reason.startswith("dwell")
             err = math.hypot(cmd.target_ned_m[0] - phone[0], cmd.target_ned_m[1] - phone[1])
             assert err < 2.0 and cmd.uncertainty_m == pytest.approx(25.0 / math.tan(math.radians(70.0)))
+
+
+def test_a_far_phone_gone_quiet_is_given_up_sooner_than_a_near_one():
+    """lost_far_after_s: the link never reached the descent level (a far phone) -> 'lost' after 25 s of silence,
+    so the survey resumes; one heard at the descent level keeps the full lost_after_s (coasting back)."""
+    p = LINK._replace(hold_after_s=8.0, lost_after_s=60.0, coast_speed_ms=1.0, coast_alt_m=40.0, coast_s=10.0,
+                      lost_far_after_s=25.0)
+    vs = VehicleState(0.0, (0.0, 0.0, -40.0))
+    far = Estimate(math.pi / 2, math.radians(30), 0.9, 0.0, p.descend_rss_dbm - 5.0)
+    st, _ = guidance_step(GuidanceState.initial(), far, vs, p)
+    _, cmd = guidance_step(st, None, vs._replace(t_s=24.0), p)
+    assert cmd.kind == "hold"
+    _, cmd = guidance_step(st, None, vs._replace(t_s=26.0), p)
+    assert cmd.kind == "lost" and cmd.reason == "no estimate for 26 s"
+    near = far._replace(rss_dbm=p.descend_rss_dbm + 1.0)
+    st, _ = guidance_step(GuidanceState.initial(), near, vs, p)
+    _, cmd = guidance_step(st, None, vs._replace(t_s=26.0), p)
+    assert cmd.kind == "hold"
+    _, cmd = guidance_step(st, None, vs._replace(t_s=61.0), p)
+    assert cmd.kind == "lost"
+    # default params: off (no early loss without a link threshold)
+    st, _ = guidance_step(GuidanceState.initial(), far, vs, GuidanceParams(lost_after_s=60.0))
+    assert guidance_step(st, None, vs._replace(t_s=26.0), GuidanceParams(lost_after_s=60.0))[1].kind == "hold"
+

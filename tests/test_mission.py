@@ -1,6 +1,7 @@
 """End to end: a short simulated mission through the real frame path, with faults; outputs; replay; live check."""
 
 import json
+import math
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -271,4 +272,49 @@ def test_paper_forest_trial_fixed_seed_locates_the_phone_without_a_false_stop(tm
     assert res["located"] == 1 and t["error_m"] is not None
     assert t["error_m"] < 10.0, t
     r = replay(tmp_path / "out")
+    assert r["mismatched"] == 0, r["first_mismatches"]
+
+
+def test_guidance_entry_needs_a_fresh_estimate_and_resumes_at_the_interrupted_item():
+    from types import SimpleNamespace as E
+
+    from wi2sar.mission.guide import FRESH_S, MIN_QUALITY, may_approach, resume_item
+    from wi2sar.mission.vehicles import MISSION_RATES_HZ
+
+    ok = E(t_s=100.0 - FRESH_S, quality=MIN_QUALITY)
+    assert may_approach(100.0, ok, -math.inf, located=False)
+    assert not may_approach(100.0, E(t_s=ok.t_s - 0.1, quality=0.9), -math.inf, False)  # stale: would only hover
+    assert not may_approach(100.0, E(t_s=100.0, quality=MIN_QUALITY - 0.01), -math.inf, False)  # guidance skips it
+    assert not may_approach(100.0, ok, 100.5, located=False)  # post-loss pause
+    assert not may_approach(100.0, ok, -math.inf, located=True) and not may_approach(100.0, None, 0.0, False)
+    assert resume_item(5, 2) == 5 and resume_item(0, 2) == 2  # the leg being flown; never home/speed items
+    assert MISSION_RATES_HZ["MISSION_CURRENT"] > 0  # without the stream the reported item stays 0
+
+
+def test_paper_forest_trial_seed3_resumes_the_interrupted_leg_after_a_loss(tmp_path, root):
+    """Seed 3: the first far estimates point ~100 deg away from the phone, it goes quiet and the approach is lost.
+    The loss is declared after 25 s of silence (a far phone; was 60 s of hover) and the survey resumes at the item it
+    was flying to (MISSION_CURRENT), not at the first waypoint (before: every resume was the first waypoint, the
+    reported item stayed 0); the survey only moves forward and the phone is located at 472 s (previous code 541 s)."""
+    from wi2sar.mission.loop import run_mission
+    from wi2sar.mission.replay import replay
+    from wi2sar.sim.scenario import load_scenario
+
+    out = tmp_path / "out"
+    res = run_mission(load_scenario(root / "design" / "scenarios" / "paper-forest-trial.toml"), out, seed=3,
+                      progress=False, write_pictures=False)
+    events = [json.loads(x) for x in (out / "mission.jsonl").read_text().splitlines()]
+    first_wp = events[0]["mission_items"] - len(events[0]["plan_ned"])
+    phases = [e for e in events if e["event"] == "phase"]
+    lost = [k for k, e in enumerate(phases) if "lost" in e.get("why", "")]
+    assert lost and "no estimate for 25 s" in phases[lost[0]]["why"]  # the far-loss timeout, not 60 s
+    for k in lost:  # the resume after a loss is the item the interrupted leg was flying to
+        entry = next(e for e in reversed(phases[:k]) if e["phase"] == "guide")
+        assert phases[k + 1]["resume_seq"] == entry["resume_seq"] > first_wp
+    decs = [json.loads(x) for x in (out / "decisions.jsonl").read_text().splitlines()]
+    wps = [d["wp"] for d in decs if d["phase"] == "explore"]
+    assert wps == sorted(wps) and wps[-1] > wps[0]  # the survey only moves forward
+    (t,) = res["targets"]
+    assert t["located_s"] is not None and t["located_s"] < 500.0 and t["error_m"] < 10.0, t
+    r = replay(out)
     assert r["mismatched"] == 0, r["first_mismatches"]

@@ -9,7 +9,8 @@ without a new estimate. Behaviour:
 - descend at ``descend_rate_ms`` toward ``final_alt_m`` once the depression exceeds ``descend_start_deg``,
   gliding so it arrives over the target at the final altitude (hovering down if it gets there early);
 - hold (zero velocity) when estimates stop for ``hold_after_s`` or disagree (resultant length below
-  ``min_agreement``); give up (``lost``) after ``lost_after_s`` without estimates -> exploration resumes;
+  ``min_agreement``); give up (``lost``) after ``lost_after_s`` without estimates (``lost_far_after_s`` when
+  the link never reached ``descend_rss_dbm``) -> exploration resumes;
 - stop when the depression is >= ``stop_depression_deg`` on ``stop_count`` of the last ``stop_window``
   estimates (default: consecutive) and report the mean of their ground points (each ``alt / tan(depression)``
   along its bearing from where it was taken) with uncertainty ``alt / tan(stop_depression)``
@@ -82,6 +83,7 @@ class GuidanceParams(NamedTuple):
     dwell_count: int = 0  # dwell stop (0: off): this many near estimates at >= dwell_depression_deg ...
     dwell_depression_deg: float = 70.0
     dwell_window_s: float = 60.0  # ... within this long: located at the centroid of where they were taken
+    lost_far_after_s: float = math.inf  # give up sooner when the link never got near (peak < descend_rss_dbm)
 
 
 DEFAULT_PARAMS = GuidanceParams()
@@ -141,6 +143,15 @@ def near(rss_dbm: float, peak_dbm: float, params: GuidanceParams) -> bool:
     if not math.isfinite(rss_dbm):
         return True
     return rss_dbm >= params.near_rss_dbm and rss_dbm >= peak_dbm - params.near_below_peak_db
+
+
+def lost_after(peak_dbm: float, params: GuidanceParams) -> float:
+    """Seconds without an estimate before giving up: ``lost_after_s``, or ``lost_far_after_s`` when the
+    approach never heard a link good enough to descend on (a far phone gone quiet: the survey finds it
+    sooner than hovering does)."""
+    if peak_dbm >= params.descend_rss_dbm:
+        return params.lost_after_s
+    return min(params.lost_after_s, params.lost_far_after_s)
 
 
 def _toward(point: tuple[float, float] | None, n: float, e: float, min_dist_m: float) -> float | None:
@@ -213,7 +224,7 @@ def guidance_step(state: GuidanceState, estimate: Estimate | None, vehicle: Vehi
         return st, Command("located", zero, None, f"dwell: depression >= {p.dwell_depression_deg:g} deg on "
                            f"{len(dwell)} near estimates in {p.dwell_window_s:g} s", target, unc)
     since = now - (last if last is not None else started)
-    if since > p.lost_after_s:
+    if since > lost_after(peak, p):
         return st._replace(mode="lost"), Command("lost", zero, None, f"no estimate for {since:.0f} s")
     if last is None or since > p.hold_after_s:
         if p.coast_speed_ms > 0 and recent:

@@ -32,6 +32,11 @@ WINDOW_S = 3.0  # the guidance's own averaging of the (already filtered) fused e
 # an idle phone sends ~1.5 MPDUs/s and many are lost under canopy: hover longer before giving up than the
 # flight defaults (4 s / 45 s), so a quiet spell does not send the drone back to the survey
 HOLD_AFTER_S, LOST_AFTER_S = 8.0, 60.0
+# ... but a far phone (the link never reached the descent level) that went quiet after the coast is found
+# sooner by the survey, resumed at the interrupted leg, than by hovering where it was last heard
+LOST_FAR_AFTER_S = 25.0
+FRESH_S = HOLD_AFTER_S  # a target enters guidance only with an estimate this recent (an older one: hover, lost)
+REQUEUE_AFTER_S = 20.0  # a lost target may be approached again after this long (with a fresh estimate)
 
 
 def survey(sc, spacing_m: float):
@@ -60,7 +65,22 @@ def guidance_params(sc) -> GuidanceParams:
                           descend_rss_dbm=sens + DESCEND_MARGIN_DB, coast_speed_ms=COAST_SPEED_MS,
                           coast_alt_m=sc.drone.alt_m, coast_s=COAST_S, return_drop_db=RETURN_DROP_DB,
                           return_dist_m=RETURN_DIST_M, window_s=WINDOW_S, dwell_count=DWELL_COUNT,
-                          dwell_depression_deg=DWELL_DEPRESSION_DEG, dwell_window_s=DWELL_WINDOW_S)
+                          dwell_depression_deg=DWELL_DEPRESSION_DEG, dwell_window_s=DWELL_WINDOW_S,
+                          lost_far_after_s=LOST_FAR_AFTER_S)
+
+
+def may_approach(t_s: float, est, lost_until_s: float, located: bool) -> bool:
+    """Queue a target for guidance: not located, not in its post-loss pause, and a fused estimate (``t_s``,
+    ``quality``) at most ``FRESH_S`` old with ``MIN_QUALITY`` (guidance ignores weaker ones, so entering on a
+    stale or weak one only hovers -- the survey leg flies on toward the phone instead)."""
+    return (not located and t_s >= lost_until_s and est is not None and t_s - est.t_s <= FRESH_S
+            and est.quality >= MIN_QUALITY)
+
+
+def resume_item(reported_seq: int, first_wp_seq: int) -> int:
+    """The mission item an interrupted survey resumes at: the one it was flying to (MISSION_CURRENT; ArduPilot
+    itself resumes there on re-entering AUTO), never before the first survey waypoint."""
+    return max(int(reported_seq), first_wp_seq)
 
 
 def estimate(est) -> Estimate:
@@ -86,4 +106,5 @@ def valid(est) -> bool:
     return est is not None and math.isfinite(est.bearing_rad) and math.isfinite(est.el_rad)
 
 
-__all__ = ["survey", "guidance_params", "estimate", "vehicle_state", "survey_complete", "MIN_QUALITY"]
+__all__ = ["survey", "guidance_params", "estimate", "vehicle_state", "survey_complete", "may_approach",
+           "resume_item", "MIN_QUALITY", "REQUEUE_AFTER_S"]

@@ -131,8 +131,16 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
     from wi2sar.flight.guidance import GuidanceState, TargetQueue, guidance_step
     from wi2sar.flight.link import LinkError
     from wi2sar.mission.estimation import Estimator, Fusion, load_beam
+    from wi2sar.mission.guide import (
+        REQUEUE_AFTER_S,
+        guidance_params,
+        may_approach,
+        resume_item,
+        survey,
+        survey_complete,
+        vehicle_state,
+    )
     from wi2sar.mission.guide import estimate as to_estimate
-    from wi2sar.mission.guide import guidance_params, survey, survey_complete, vehicle_state
     from wi2sar.mission.vehicles import MavVehicle
     from wi2sar.runtime import nicmap, wpa
     from wi2sar.runtime.aggregate import SnapshotAggregator
@@ -392,7 +400,7 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
                 track_xy.append((rel_t, float(pos[0]), float(pos[1]), float(-pos[2])))
                 if sc.search.guided and max_targets != -1:
                     for m, tr in tracks.items():
-                        if tr.located_s is None and rel_t >= tr.lost_until_s and m in fusion.latest:
+                        if may_approach(rel_t, fusion.latest.get(m), tr.lost_until_s, tr.located_s is not None):
                             queue.add(mac_str(m), tr.proven_s)
                 if phase == "explore":
                     if survey_complete(tel, auto_since, len(items) - 1):
@@ -411,7 +419,7 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
                         try:  # interrupt the survey: GUIDED stops at the stopping point
                             seq_now = int(tel.mission_seq)
                             veh.link.set_mode("GUIDED")
-                            resume_seq = max(seq_now, first_wp_seq)
+                            resume_seq = resume_item(seq_now, first_wp_seq)
                             phase, target, gstate, last_fed = "guide", mac_bytes(nxt), GuidanceState.initial(), \
                                 -math.inf
                             log.write("phase", rel_t, phase="guide", target=nxt, resume_seq=resume_seq)
@@ -460,8 +468,8 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
                             queue.done(mac_str(target), True, t_s=rel_t, lat_deg=float(lat), lon_deg=float(lon))
                             log.write("located", rel_t, mac=mac_str(target), lat_deg=float(lat), lon_deg=float(lon),
                                       uncertainty_m=cmd.uncertainty_m, reason=cmd.reason)
-                        else:  # lost: back to exploration; the target may be queued again after 60 s
-                            tr.lost_until_s = rel_t + 60.0
+                        else:  # lost: back to exploration; queued again after REQUEUE_AFTER_S (fresh estimate)
+                            tr.lost_until_s = rel_t + REQUEUE_AFTER_S
                             fusion.reset(target)
                             pending.pop(target, None)
                             queue.done(mac_str(target), False, t_s=rel_t, reason=cmd.reason)

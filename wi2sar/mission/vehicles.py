@@ -15,9 +15,11 @@ import numpy as np
 
 from wi2sar.frames import rotation_from_euler
 
-# streams the mission needs (vehicle-time rates): attitude with every radio tick, position at 5 Hz
+# streams the mission needs (vehicle-time rates): attitude with every radio tick, position at 5 Hz; the
+# survey's current item at 2 Hz (the item an interrupted survey resumes at, and 'plan complete')
 MISSION_RATES_HZ = {"ATTITUDE": 10.0, "GLOBAL_POSITION_INT": 5.0, "SYS_STATUS": 1.0, "GPS_RAW_INT": 1.0,
-                    "EKF_STATUS_REPORT": 1.0, "EXTENDED_SYS_STATE": 1.0, "HOME_POSITION": 0.2}
+                    "EKF_STATUS_REPORT": 1.0, "EXTENDED_SYS_STATE": 1.0, "HOME_POSITION": 0.2,
+                    "MISSION_CURRENT": 2.0}
 
 
 class Reported(NamedTuple):
