@@ -2,7 +2,7 @@
 
     python design/mission_study.py run --scenario paper-forest-trial --runs 20 [--seed0 0] [--store DIR]
     python design/mission_study.py fidelity                # simulated vs real estimator PR on the artifact flights
-    python design/mission_study.py report [--baseline DIR] [--previous DIR]  # design/mission_study.json/.png/.md
+    python design/mission_study.py report [--baseline DIR] [--previous DIR] [--geometry DIR]  # .json/.png/.md
 
 Each run is a full mission through the engine of ``wi2sar simulate`` (``wi2sar.sim.montecarlo.run_many``: frame
 bytes through the runtime, estimator, MAVLink vehicle); results are stored one JSON per seed under
@@ -29,6 +29,11 @@ STORE = ROOT / "design" / "mission_study"
 FLIGHT = ROOT.parent / "shared" / "data" / "wi2sar-ae" / "data" / "fig11_direction_finding" / "fig11_dev_subset.csv"
 PAPER = {"paper-large-area": {"all_discovered_s": 13.5 * 60, "mean_discovery_latency_s": 39.8},
          "paper-forest-trial": {"first_contact_s": 115.0, "located_s": 224.0, "error_m": 5.0}}
+# The mission clock (first_heard_s/proven_s/located_s) starts when the survey starts at altitude over the takeoff
+# point; the paper's 115 s / 224 s count the trial, which the text does not define further (design/mission_study.md).
+# The sim's takeoff (armed -> 40 m -> AUTO) takes 18.0 s of vehicle time (45.2 -> 63.2 s, seed 0 telemetry), added
+# for the "from takeoff" rows.
+TAKEOFF_CLIMB_S = 18.0
 
 
 def cmd_run(args) -> None:
@@ -106,7 +111,11 @@ def outcomes(name: str, runs: list[dict]) -> dict:
                                       for x, r in zip(tg, runs, strict=True)]),
             "located_within_10_m_s": _q([x["located_s"] if x["located_s"] is not None and x["error_m"] <= 10.0
                                          else 900.0 for x in tg]),  # the scenario's duration_s
-            "error_m": _q(err), "error_over_15_m": sum(e > 15.0 for e in err)}
+            "error_m": _q(err), "error_over_15_m": sum(e > 15.0 for e in err),
+            "first_contact_from_takeoff_s": _q([x["proven_s"] + TAKEOFF_CLIMB_S for x in tg
+                                                if x["proven_s"] is not None]),
+            "located_from_takeoff_s": _q([x["located_s"] + TAKEOFF_CLIMB_S for x in tg
+                                          if x["located_s"] is not None])}
 
 
 def _cell(v) -> str:
@@ -120,8 +129,12 @@ ROWS = {"paper-large-area": [("all five found within 13.5 min (runs)", "all_five
                              ("mean discovery latency, s", "mean_discovery_latency_s", "39.8"),
                              ("discovery latency, s (median / p90)", "discovery_latency_s", "-")],
         "paper-forest-trial": [("first contact, s (median / p90)", "first_contact_s", "115"),
+                               (f"first contact from takeoff, s (+{TAKEOFF_CLIMB_S:g} s climb)",
+                                "first_contact_from_takeoff_s", "115"),
                                ("located within 900 s (runs)", "located_count", "yes (1 trial)"),
                                ("located at, s (median / p90 of located runs)", "located_s", "224"),
+                               (f"located from takeoff, s (+{TAKEOFF_CLIMB_S:g} s climb)", "located_from_takeoff_s",
+                                "224"),
                                ("located at, s (median / p90, unlocated = 900)", "located_s_all_runs", "-"),
                                ("located within 10 m at, s (median / p90; otherwise 900)",
                                 "located_within_10_m_s", "224"),
@@ -129,16 +142,55 @@ ROWS = {"paper-large-area": [("all five found within 13.5 min (runs)", "all_five
                                ("located more than 15 m off (runs)", "error_over_15_m", "-")]}
 
 
-NOTES = """Columns: "before" (design/mission_study/before) is the code before the robust fusion; "previous"
-(design/mission_study/fusion-stop) is the robust fusion + RSS-gated stop (section "What changed" below); "after"
-is that plus the resume/loss/entry fixes of section "Resume, loss and entry" below.
+NOTES = """Columns (forest): "before" (design/mission_study/before) is the code before the robust fusion; "previous"
+(design/mission_study/sw-corner) is the code and scenario before the trial-geometry correction of 2026-12-13 (robust
+fusion, RSS-gated stop, resume/loss/entry fixes; the phone 196 m from takeoff: OLD GEOMETRY, as "before");
+"paper geometry" (design/mission_study/paper-geometry-no-weak) is the same code with the phone at the trial's 116 m
+from takeoff; "after" is that plus the 1-2-chain weak bearings (section "Trial geometry, clock and weak bearings").
+Large area: no "previous" store ("-"); its "after" runs are the earlier ones (an unguided flight: its figures are
+first-contact times, which neither change of 2026-12-13 touches).
+
 "before" for the forest is the code before the robust fusion on the same radio world and loop (an A/B of the
 guidance/fusion files only). "before" for the large area is an earlier run (06:57 UTC, older radio world): that
 flight is unguided (`guided = false`), so nothing below touches it (seeds 0 and 1 re-run with the before code on
 today's radio world give the very same discovery times as after); its before/after differences come from the
 radio-world changes made in between.
 
-## Why (diagnosis, forest, 20 seeds of the code before)
+## Trial geometry, clock and weak bearings (2026-12-13)
+
+- **The paper's trial** (wi2sar-mobicom26.tex, Sec. "End-to-End Trial", Fig. 12c): single-blind, Scene-F forest,
+  40,000 m^2; "acquires the initial signal ... at 115 s, then switches to guided navigation. At 224 s, the system
+  signals successful localization; the pilot reports the target's position by ascending"; 5 m error. Survey: zigzag
+  at spacing twice the working range (Sec. 4), piloted manually after the guidance (Sec. 6 setup).
+- **Its log** (artifact data/fig12_trajectory/fig12c_full_wi2sar_trial.csv, 1,112 packets of IP15; phone at
+  22.402448, 114.276218 in fig12_metadata.csv): the phone lay 75.4 m south and 88.6 m west of the takeoff point,
+  **116.3 m** away (the scenario had 196 m); the drone flew at 38.0-39.4 m above takeoff until the final ascent
+  (40 m here), at <= 2.8 m/s; its first packet came from 73.7 m horizontal (83.5 m slant), 44 m from takeoff.
+  The ascent (the pilot's report) starts 271.6 s after the first packet, 5.0 m from the phone -- the paper's 5 m.
+  109 s after the first packet (224 - 115) the drone hovered 10.1 m from the phone (108-157 s): consistent with
+  "the system signals" at 224 s if the first packet is the 115 s. The log holds only the packets heard
+  (gps_ts_ms 902,739 at the first one, no track before it), so the pre-contact zigzag and the clock's origin
+  are not in the data; the text counts the trial ("first performs an exploratory search and acquires ... at
+  115 s"), read here as from takeoff.
+- **Scenario change** (design/scenarios/paper-forest-trial.toml): the phone moved from (E 60, N 50) to (E 21.9,
+  N -24.6): the trial's offset from takeoff turned by 180 deg (every planned survey starts at the south-west
+  corner, the takeoff point, so the trial's south-west offset is mirrored to north-east), 116.3 m from takeoff;
+  nothing else (radio, canopy, altitude, speeds, spacing) changed. The survey's first leg now passes 88.6 m from
+  the phone, so first contact comes much earlier than in the trial, whose pre-contact path is unknown.
+- **Clock**: `first_heard_s`/`proven_s`/`located_s` count from the start of the survey at 40 m over the takeoff
+  point (the mission loop's t0, AUTO). The "from takeoff" rows add the sim's 18.0 s takeoff (armed -> 40 m ->
+  AUTO, vehicle time 45.2 -> 63.2 s; the "63 s" before includes the sim's 45 s of pre-arm/EKF start-up on the
+  ground, which a takeoff clock would not count). "first contact" is `proven_s` (the handshake).
+- **Weak bearings** (`wi2sar.mission.estimation.WEAK_QUALITY` = 0.2): a snapshot heard on 1-2 chains has no score
+  (the estimator needs >= 3), only the heard antennas' power-weighted look direction; it was dropped, now it
+  enters the fusion as an estimate of quality 0.2 (kappa 0.48 against 12 for quality 1). 20 seeds, paper
+  geometry: located median / p90 219.9 / 321.1 -> 186.9 / 280.9 s, error 4.9 / 10.2 -> 4.2 / 9.5 m, false
+  targets 0 -> 0, errors > 15 m 0 -> 0, > 10 m 3 -> 2; 15 seeds faster, 3 equal, 2 slower (seed 8 233.9 -> 560.2 s,
+  seed 17 222.8 -> 270.8 s). In the earlier geometry (phone 196 m out), seeds 11 / 12 -- proven at 157 / 155 s with
+  68 + 9 / 122 + 9 of their 80 / 132 snapshots on 1-2 chains (below) -- are located at 214.5 / 205.0 s instead of
+  344.1 / 353.7 s (error 7.96 / 8.89 m instead of 5.49 / 3.96 m; no false target).
+
+## Why (diagnosis, forest, 20 seeds of the code before; phone 196 m from takeoff)
 
 - **First contact** is the survey geometry, not the radio: the plan starts at the south-west corner, 196 m from
   the phone; the drone is first within 100 m of it at 120 s and within 80 m at 132 s, and first contact comes at
@@ -203,8 +255,8 @@ radio-world changes made in between.
   horizontal (median 73 / 76 m) under canopy, and 68 + 9 / 122 + 9 of them carry only 1-2 chains; the estimator
   needs >= 3 chains for a score (fewer: the power-centroid direction with NaN quality, which `Estimator.world`
   drops), leaving 3 / 1 usable snapshots. The survey flies on, the phone loses the beacons (200 / 211 s) and
-  re-associates when the next leg comes back (297 / 308 s). Using the 1-2-chain centroid directions (antenna look
-  directions, ~36 deg apart) as weak estimates is the open lever (wi2sar.mission.estimation).
+  re-associates when the next leg comes back (297 / 308 s). The 1-2-chain centroid directions now enter as weak
+  estimates (section "Trial geometry, clock and weak bearings").
 - **Error**: the stop rule is unchanged; the entry and loss changes move the approach paths, and two seeds now stop
   11.5-11.8 m from the phone (13: at 26 m while descending past it; 18: 10-13 m past it at 2.5 m/s, readings at
   82 deg where the true depression is 62-68 deg) -- the estimator's depression noise near the phone, which the
@@ -213,10 +265,10 @@ radio-world changes made in between.
 """
 
 
-def write_markdown(after: dict, before: dict, previous: dict | None = None) -> str:
+def write_markdown(after: dict, before: dict, previous: dict | None = None, geometry: dict | None = None) -> str:
     lines = ["# Mission study: the paper's two trials over many seeds", "",
-             "Generated by `python design/mission_study.py report --baseline DIR --previous DIR` from the per-seed",
-             "results in `design/mission_study/` (after) and the baseline stores (before, previous); every run is a",
+             "Generated by `python design/mission_study.py report --baseline DIR --previous DIR --geometry DIR` from",
+             "the per-seed results in `design/mission_study/` (after) and the stores named below; every run is a",
              "full simulated mission through `wi2sar.sim.montecarlo.run_many` (the engine of `wi2sar simulate`),",
              "seeds 0..N-1.", ""]
     for name, rows in ROWS.items():
@@ -224,12 +276,17 @@ def write_markdown(after: dict, before: dict, previous: dict | None = None) -> s
             continue
         a, b = after[name], before.get(name)
         p = None if previous is None else previous.get(name)
-        mid = " previous |" if previous is not None else ""
+        g = None if geometry is None else geometry.get(name)
+        far = " (old geometry: 196 m)" if name == "paper-forest-trial" else ""  # phone from takeoff
+        mid = f" previous{far} |" if previous is not None else ""
+        mid += " paper geometry (116 m) |" if g else ""
+        aft = " after (116 m)" if far else " after"
         lines += [f"## {name} ({a['runs']} seeds)", "",
-                  f"| figure | paper | before |{mid} after |", "|---|---|---|" + ("---|" if mid else "") + "---|"]
+                  f"| figure | paper | before{far} |{mid}{aft} |", "|---|---|" + "---|" * (1 + mid.count("|")) + "---|"]
         for label, key, paper in rows:
-            pc = (f" {_cell(p[key]) if p else '-'} |") if previous is not None else ""
-            lines.append(f"| {label} | {paper} | {_cell(b[key]) if b else '-'} |{pc} {_cell(a[key])} |")
+            pc = (f" {_cell(p[key]) if p and key in p else '-'} |") if previous is not None else ""
+            pc += f" {_cell(g[key]) if key in g else '-'} |" if g else ""
+            lines.append(f"| {label} | {paper} | {_cell(b[key]) if b and key in b else '-'} |{pc} {_cell(a[key])} |")
         lines.append("")
     return "\n".join(lines) + "\n" + NOTES
 
@@ -242,8 +299,10 @@ def cmd_report(args) -> None:
 
     base = Path(args.baseline) if args.baseline else None
     prev = Path(args.previous) if args.previous else None
+    geo = Path(args.geometry) if args.geometry else None
     report = {}
     after, before, previous = {}, {}, ({} if prev is not None else None)
+    geometry = {} if geo is not None else None
     fig, axes = plt.subplots(1, 4, figsize=(18, 4))
     for name in PAPER:
         runs = _load(STORE, name)
@@ -256,6 +315,8 @@ def cmd_report(args) -> None:
             before[name] = s["baseline_outcomes"] = outcomes(name, _load(base, name))
         if prev is not None and _load(prev, name):
             previous[name] = s["previous_outcomes"] = outcomes(name, _load(prev, name))
+        if geo is not None and _load(geo, name):
+            geometry[name] = s["geometry_outcomes"] = outcomes(name, _load(geo, name))
         report[name] = s
     if (STORE / "fidelity.json").is_file():
         f = json.loads((STORE / "fidelity.json").read_text())
@@ -273,7 +334,8 @@ def cmd_report(args) -> None:
         axes[1].axvline(39.8, color="r", ls="--", label="paper mean: 39.8 s")
         axes[1].set(xlabel="discovery latency (s)", title="large area: in range -> proven")
         axes[1].legend(fontsize=8)
-    for store, ls, tag in ((STORE, "-", "after"), (prev, "--", "previous"), (base, ":", "before")):
+    for store, ls, tag in ((STORE, "-", "after, 116 m"), (prev, "--", "previous, 196 m"),  # phone from takeoff
+                           (base, ":", "before, 196 m")):  # the "paper geometry" store: .md only
         fo = _load(store, "paper-forest-trial") if store is not None else []
         if not fo:
             continue
@@ -295,8 +357,8 @@ def cmd_report(args) -> None:
     fig.tight_layout()
     fig.savefig(ROOT / "design" / "mission_study.png", dpi=110)
     (ROOT / "design" / "mission_study.json").write_text(json.dumps(report, indent=1) + "\n")
-    (ROOT / "design" / "mission_study.md").write_text(write_markdown(after, before, previous))
-    print(write_markdown(after, before, previous))
+    (ROOT / "design" / "mission_study.md").write_text(write_markdown(after, before, previous, geometry))
+    print(write_markdown(after, before, previous, geometry))
 
 
 def main() -> None:
@@ -313,6 +375,7 @@ def main() -> None:
     rp = sub.add_parser("report")
     rp.add_argument("--baseline", help="store of an earlier code version, shown as 'before' in the .md table")
     rp.add_argument("--previous", help="store of an intermediate code version, shown as 'previous' between them")
+    rp.add_argument("--geometry", help="store of a further intermediate version, shown as 'paper geometry' (forest)")
     args = ap.parse_args()
     {"run": cmd_run, "fidelity": cmd_fidelity, "report": cmd_report}[args.cmd](args)
 

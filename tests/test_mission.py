@@ -259,7 +259,7 @@ def test_live_dry_run_of_the_shipped_config_lists_every_command(root):
 
 
 def test_paper_forest_trial_fixed_seed_locates_the_phone_without_a_false_stop(tmp_path, root):
-    """design/scenarios/paper-forest-trial.toml, seed 0: first contact ~75 m out under canopy, where the estimates
+    """design/scenarios/paper-forest-trial.toml, seed 0: first contact ~100 m out under canopy, where the estimates
     scatter. Before the link-aware stop rule and the robust fusion this seed stopped 58 m from the phone
     ("depression >= 80 deg" read from scattered bearings); now it must locate within 10 m, and replay."""
     from wi2sar.mission.loop import run_mission
@@ -292,10 +292,11 @@ def test_guidance_entry_needs_a_fresh_estimate_and_resumes_at_the_interrupted_it
 
 
 def test_paper_forest_trial_seed3_resumes_the_interrupted_leg_after_a_loss(tmp_path, root):
-    """Seed 3: the first far estimates point ~100 deg away from the phone, it goes quiet and the approach is lost.
+    """Seed 3: the first far approach is lost (the phone goes quiet, the estimate ages out).
     The loss is declared after 25 s of silence (a far phone; was 60 s of hover) and the survey resumes at the item it
     was flying to (MISSION_CURRENT), not at the first waypoint (before: every resume was the first waypoint, the
-    reported item stayed 0); the survey only moves forward and the phone is located at 472 s (previous code 541 s)."""
+    reported item stayed 0); the survey only moves forward and the phone is located at 248 s (phone at the trial's
+    116 m from takeoff; 472 s in the scenario's earlier geometry, 196 m, before the 1-2-chain weak bearings)."""
     from wi2sar.mission.loop import run_mission
     from wi2sar.mission.replay import replay
     from wi2sar.sim.scenario import load_scenario
@@ -315,6 +316,26 @@ def test_paper_forest_trial_seed3_resumes_the_interrupted_leg_after_a_loss(tmp_p
     wps = [d["wp"] for d in decs if d["phase"] == "explore"]
     assert wps == sorted(wps) and wps[-1] > wps[0]  # the survey only moves forward
     (t,) = res["targets"]
-    assert t["located_s"] is not None and t["located_s"] < 500.0 and t["error_m"] < 10.0, t
+    assert t["located_s"] is not None and t["located_s"] < 400.0 and t["error_m"] < 10.0, t
     r = replay(out)
     assert r["mismatched"] == 0, r["first_mismatches"]
+
+
+def test_one_chain_snapshot_enters_the_fusion_as_a_weak_bearing_along_the_heard_antenna(root):
+    """A snapshot heard on one chain has no estimator score (it needs >= 3 chains): it used to be dropped; now it is
+    a world estimate of quality WEAK_QUALITY along the heard antenna's look direction (identity attitude)."""
+    import numpy as np
+
+    from wi2sar.array import load_layout
+    from wi2sar.mission.estimation import WEAK_QUALITY, Estimator, load_beam
+    from wi2sar.sim.scenario import load_scenario
+
+    sc = load_scenario(root / "design" / "scenarios" / "paper-forest-trial.toml")
+    layout = load_layout(sc.resolve(sc.drone.layout))
+    template, _ = load_beam(sc)
+    rss = np.full((1, layout.n), np.nan)
+    rss[0, 2] = -88.0
+    (e,) = Estimator(template, layout).world(np.zeros(1), rss, np.eye(3)[None])
+    assert e.quality == WEAK_QUALITY < 0.35 and e.rss_dbm == -88.0
+    np.testing.assert_allclose(e.v_ned, layout.look_dirs()[2], atol=1e-6)
+    assert Estimator(template, layout, weak_quality=None).world(np.zeros(1), rss, np.eye(3)[None]) == []

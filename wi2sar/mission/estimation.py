@@ -19,6 +19,10 @@ from wi2sar.template.format import Template, load_template
 
 BATCHES = (2, 8, 32)  # padded estimator batch sizes (the jitted search compiles once per size)
 BATCH = BATCHES[-1]
+# A snapshot heard on only 1-2 chains gets no score from the estimator (it needs >= 3), only the power-weighted
+# look direction of the heard antennas (NaN quality); it enters the fusion as a weak estimate of this quality
+# (kappa = 12 * q^2), so a phone heard that way far out under canopy still builds a fused bearing.
+WEAK_QUALITY = 0.2
 
 
 def analytic_template(params: ChannelParams = DEFAULT_PARAMS) -> Template:
@@ -57,11 +61,13 @@ class WorldEstimate(NamedTuple):
 class Estimator:
     """Batched snapshot -> body (az, el, quality) -> world direction, with the attitude of each snapshot."""
 
-    def __init__(self, template: Template, layout, floor_dbm: float | None = None):
+    def __init__(self, template: Template, layout, floor_dbm: float | None = None,
+                 weak_quality: float | None = WEAK_QUALITY):
         from wi2sar.doa import DirectionFinder
 
         self.df = DirectionFinder(template, layout, floor_dbm=floor_dbm)
         self.n = layout.n
+        self.weak_quality = weak_quality  # None: drop the 1-2-chain snapshots
 
     def body(self, rss_dbm: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """rss (k, N) dBm (NaN missing) -> az_rad, el_rad, quality (k,) in padded batches of BATCH."""
@@ -81,12 +87,15 @@ class Estimator:
         az, el, q = self.body(rss)
         res = []
         for k in range(len(az)):
-            if not np.isfinite(az[k]) or not np.isfinite(q[k]):
+            qk = float(q[k])
+            if not np.isfinite(qk) and self.weak_quality is not None:
+                qk = self.weak_quality  # 1-2 chains: the heard antennas' look direction, weakly
+            if not np.isfinite(az[k]) or not np.isfinite(qk):
                 continue
             v = rotations[k] @ dir_from_azel(az[k], el[k])
             b, e = bearing_from_world_dir(v)
             best = float(np.nanmax(rss[k])) if np.isfinite(rss[k]).any() else float("nan")
-            res.append(WorldEstimate(float(t_s[k]), float(b), float(e), float(q[k]), v, k, best))
+            res.append(WorldEstimate(float(t_s[k]), float(b), float(e), qk, v, k, best))
         return res
 
 
