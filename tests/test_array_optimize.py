@@ -244,3 +244,35 @@ def test_expected_error_optimum_beats_its_start_in_the_estimators_monte_carlo(sp
         med[name] = np.median(run_mc(gaussian_gain_fn(60.0), lay.look_dirs(), nm, 400, seed=11, n_cands=500,
                                      estimator=est).error_deg)
     assert med["opt"] < 0.8 * med["start"], med
+
+
+def test_flight_truth_pool_halves_and_surrogate_draws():
+    """The flights' body directions split into two disjoint halves by collection; the surrogate's draws take the
+    requested share of their truths from the pool and the rest from the uniform hemisphere."""
+    import jax
+
+    from wi2sar.array.montecarlo import flight_body_truths
+    from wi2sar.array.surrogate import draw
+
+    every, a, b = flight_body_truths(), flight_body_truths(0), flight_body_truths(1)
+    assert len(a) + len(b) == len(every) and len(a) > 50 and len(b) > 50
+    assert np.all(every[:, 2] >= 0.0)
+    assert not (set(map(tuple, np.round(a, 9))) & set(map(tuple, np.round(b, 9))))
+    dr = draw(jax.random.PRNGKey(3), 40, 2, 6, np.array([20.0, 30.0]), pool=a, pool_fraction=0.75)
+    u = np.asarray(dr.u)
+    assert u.shape == (40, 3) and np.asarray(dr.eps).shape == (40, 2, 6)
+    near = np.max(u @ a.T, axis=1) > 1 - 1e-12  # truths that are pool members
+    assert near[:30].all() and near[30:].sum() <= 1
+    np.testing.assert_allclose(np.linalg.norm(u, axis=1), 1.0)
+
+
+def test_random_feasible_layout_meets_the_constraints(spec):
+    from wi2sar.array.optimize import layout_dirs_body, layout_from_body_dirs, random_feasible_dirs
+
+    c = constraints_for(spec)
+    for seed in range(3):
+        d = random_feasible_dirs(10, c, np.random.default_rng(seed))
+        assert check_layout(d, c)["ok"]
+        lay = layout_from_body_dirs(d, spec, "r")
+        np.testing.assert_allclose(layout_dirs_body(lay, spec), d, atol=1e-5)
+        assert check_layout(layout_dirs_body(lay, spec), c, tol_deg=1e-3)["ok"]

@@ -91,6 +91,33 @@ def _flight_body_truth(log) -> np.ndarray:
     return np.einsum("rji,rj->ri", rot, v)  # R^T v
 
 
+def flight_body_truths(half: int | None = None, path: str | Path = FLIGHT_SUBSET) -> np.ndarray:
+    """(P, 3) body-frame true directions of the evaluated flight rows below the lens (z >= 0).
+
+    half: None = every collection; 0 / 1 = the collections of even / odd rank among the sorted collection ids;
+    2 / 3 = the two halves of a row-balanced split (collections by descending size, each to the smaller half).
+    Halves are disjoint by collection, so that an objective fitted on one can be scored on the other."""
+    from wi2sar.doa.flightlog import read_flightlog
+
+    log = read_flightlog(path)
+    log = log.subset(log.evaluated())
+    u = _flight_body_truth(log)
+    keep = u[:, 2] >= 0.0
+    if half is not None:
+        cid = np.asarray(log.collection_id).astype(str)
+        ids = sorted(set(cid[keep].tolist()))
+        if half in (0, 1):
+            side = {c: i % 2 for i, c in enumerate(ids)}
+        else:
+            size = {c: int(np.sum(keep & (cid == c))) for c in ids}
+            side, tot = {}, [0, 0]
+            for c in sorted(ids, key=lambda c: (-size[c], c)):
+                side[c] = int(tot[1] < tot[0])
+                tot[side[c]] += size[c]
+        keep &= np.array([side[c] == half % 2 for c in cid])
+    return u[keep]
+
+
 def fit_flight_noise(gain_fn: GainFn, path: str | Path = FLIGHT_SUBSET, min_heard: int = 3) -> NoiseModel:
     """Fit sigma and the margin distribution on the flight rows of the paper-2024 layout (floor -92 dBm).
 

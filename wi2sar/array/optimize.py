@@ -96,6 +96,9 @@ class Objective:
     surrogate_cap_deg: float = 45.0  # per-candidate error f(a) = cap tanh(a / cap): tracks the median
     cone_deg: float | None = 45.0  # the estimator's search cone around the power centroid (None: hemisphere)
     margin_samples_db: tuple[float, ...] | None = None  # link margins to resample (default: margin_db)
+    # share of the surrogate's truths resampled from the flights' body-frame directions (0: uniform hemisphere)
+    surrogate_flight_fraction: float = 0.0
+    surrogate_flight_half: int | None = None  # which collections (None: all; 0 / 1: disjoint halves)
 
 
 # The objective before the expected-error surrogate: RMS Fisher bound + ambiguity at a lab-like 2 dB.
@@ -176,6 +179,32 @@ def initial_dirs(n: int, c: Constraints, seed: int = 0) -> np.ndarray:
     phi = k * np.pi * (3.0 - np.sqrt(5.0)) + np.random.default_rng(seed).uniform(0, 2 * np.pi)
     r = np.sqrt(1 - z * z)
     return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=-1)
+
+
+def random_feasible_dirs(n: int, c: Constraints, rng: np.random.Generator, max_tries: int = 20000) -> np.ndarray:
+    """(n, 3) look directions drawn uniformly in solid angle over the allowed elevation band, one at a time,
+    rejecting any closer than the minimum spacing to those already drawn (random sequential adsorption)."""
+    z0, z1 = np.sin(np.radians(c.min_el_deg)), np.sin(np.radians(c.el_max_deg))
+    cmax = np.cos(np.radians(c.min_spacing_deg))
+    for _ in range(100):
+        out: list[np.ndarray] = []
+        for _ in range(max_tries):
+            z, phi = rng.uniform(z0, z1), rng.uniform(0, 2 * np.pi)
+            r = np.sqrt(1 - z * z)
+            v = np.array([r * np.cos(phi), r * np.sin(phi), z])
+            if not out or np.max(np.asarray(out) @ v) <= cmax:
+                out.append(v)
+                if len(out) == n:
+                    return np.asarray(out)
+    raise UserError(f"--antennas {n}: no feasible random layout found at spacing {c.min_spacing_deg:g} deg")
+
+
+def layout_from_body_dirs(look_dirs_body: np.ndarray, spec=None, name: str = "layout") -> Layout:
+    """Lens-frame :class:`Layout` (NIC/chain assignment, az/el rounded to 1e-4 deg) of body-frame directions."""
+    d_lens = np.asarray(look_dirs_body, float) @ _rotation(spec)  # body -> lens
+    az, el = azel_from_dir(d_lens)
+    tags, nics, chains = assign_nics(d_lens)
+    return Layout(tags, np.round(np.degrees(az), 4) % 360.0, np.round(np.degrees(el), 4), nics, chains, name)
 
 
 # --- parameterisation --------------------------------------------------------------------------------------------
@@ -269,6 +298,15 @@ def _surrogate_margins(problem: Problem):
     return margins, peak_ref
 
 
+def _truth_pool(o: Objective) -> np.ndarray | None:
+    """The flights' body-frame directions the surrogate resamples its truths from (None: uniform truths)."""
+    if not o.surrogate_flight_fraction:
+        return None
+    from wi2sar.array.montecarlo import flight_body_truths
+
+    return flight_body_truths(o.surrogate_flight_half)
+
+
 def make_loss(problem: Problem):
     """Jittable ``loss(raw, penalty_weight, key=None) -> (total, parts dict)``; ``key`` draws the surrogate's
     truths and noise (a fixed key when None)."""
@@ -284,6 +322,7 @@ def make_loss(problem: Problem):
     censor = o.censor and o.margin_db is not None
     cands = jnp.asarray(hemisphere_grid(o.surrogate_cands))
     margins, peak_ref = _surrogate_margins(problem)
+    pool = _truth_pool(o)
 
     def loss(raw, penalty_weight, key=None):
         d, lens = decode(raw, c, problem.model)
@@ -299,7 +338,8 @@ def make_loss(problem: Problem):
             glob = jnp.zeros(())
         if o.surrogate_weight:
             k = jax.random.PRNGKey(0) if key is None else key
-            dr = draw(k, o.surrogate_truths, o.surrogate_samples, d.shape[0], margins)
+            dr = draw(k, o.surrogate_truths, o.surrogate_samples, d.shape[0], margins, pool,
+                      o.surrogate_flight_fraction)
             sur = jnp.mean(expected_error(gfn, d, dr, cands, o.sigma_db, temperature=o.surrogate_temperature,
                                           cone_deg=o.cone_deg, cap_deg=o.surrogate_cap_deg, peak_ref_db=peak_ref))
         else:
@@ -321,6 +361,7 @@ def evaluate(problem: Problem, look_dirs_body, lens=None, n_dirs: int = 900) -> 
         u, ua, va = hemisphere_grid(n_dirs), hemisphere_grid(300), hemisphere_grid(1500)
         mask = far_mask(ua, va, o.exclude_deg)
         margins, peak_ref = _surrogate_margins(problem)
+        pool = _truth_pool(o)
 
         @jax.jit
         def core(d, lens, key):  # key an argument: constant-folding the draws would slow the compile
@@ -329,7 +370,7 @@ def evaluate(problem: Problem, look_dirs_body, lens=None, n_dirs: int = 900) -> 
             pe = posterior_error(gfn, d, ua, hemisphere_grid(600), o.sigma_db)
             ee = jnp.zeros(())
             if o.surrogate_weight:
-                dr = draw(key, 256, 2, d.shape[0], margins)
+                dr = draw(key, 256, 2, d.shape[0], margins, pool, o.surrogate_flight_fraction)
                 ee = jnp.mean(expected_error(gfn, d, dr, jnp.asarray(hemisphere_grid(o.surrogate_cands)),
                                              o.sigma_db, temperature=o.surrogate_temperature, cone_deg=o.cone_deg,
                                              cap_deg=o.surrogate_cap_deg, peak_ref_db=peak_ref))
@@ -425,11 +466,7 @@ def optimize_layout(spec, template, n_antennas: int, *, steps: int = 300, learni
     before = evaluate(problem, d0, lens0)
     d, lens, history = optimize_dirs(problem, d0, steps, learning_rate, progress=progress, seed=seed)
     after = evaluate(problem, d, lens)
-    d_lens = d @ rot  # body -> lens
-    az, el = azel_from_dir(d_lens)
-    tags, nics, chains = assign_nics(d_lens)
-    layout = Layout(tags, np.round(np.degrees(az), 4) % 360.0, np.round(np.degrees(el), 4), nics, chains,
-                    name or f"{spec.name if spec is not None else 'lens'}-opt{n_antennas}")
+    layout = layout_from_body_dirs(d, spec, name or f"{spec.name if spec is not None else 'lens'}-opt{n_antennas}")
     after["constraints"] = check_layout(np.asarray(layout.look_dirs()) @ rot.T, c)
     report = {"n_antennas": n_antennas, "steps": len(history), "seed": seed, "constraints": asdict(c),
               "objective": asdict(o), "before": before, "after": after, "loss_first": history[0],
@@ -452,4 +489,5 @@ def problem_for(spec, template, constraints: Constraints | None = None, objectiv
 
 
 __all__ = ["Constraints", "Objective", "BOUND_OBJECTIVE", "ModelBeam", "Problem", "optimize_layout", "evaluate",
-           "check_layout", "constraints_for", "element_spacing_deg", "assign_nics", "problem_for", "layout_dirs_body"]
+           "check_layout", "constraints_for", "element_spacing_deg", "assign_nics", "problem_for", "layout_dirs_body",
+           "random_feasible_dirs", "layout_from_body_dirs"]

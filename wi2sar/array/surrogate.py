@@ -48,12 +48,22 @@ def uniform_hemisphere(key, m: int, el_min_deg: float = 0.0) -> jnp.ndarray:
     return jnp.stack([r * jnp.cos(phi), r * jnp.sin(phi), z], axis=-1)
 
 
-def draw(key, m: int, s: int, n: int, margins_db: np.ndarray) -> Draws:
-    """Truths uniform on the hemisphere, noise, and margins resampled from ``margins_db`` (the flights')."""
-    ku, ke, km = jax.random.split(key, 3)
+def draw(key, m: int, s: int, n: int, margins_db: np.ndarray, pool: np.ndarray | None = None,
+         pool_fraction: float = 1.0) -> Draws:
+    """Truths, noise, and margins resampled from ``margins_db`` (the flights').
+
+    Truths are uniform on the hemisphere, or, with ``pool`` (P, 3) (e.g. the flights' body-frame directions,
+    :func:`wi2sar.array.montecarlo.flight_body_truths`), round(pool_fraction m) of them are resampled from the
+    pool and the rest uniform (a fixed split, so shapes stay static)."""
+    m_pool = 0 if pool is None else int(round(float(pool_fraction) * m))
+    # without a pool the key splits as it did before pools existed, so uniform-only draws are unchanged
+    ku, ke, km, *kp = jax.random.split(key, 4 if m_pool else 3)
     marg = jnp.asarray(np.asarray(margins_db, float))
-    return Draws(uniform_hemisphere(ku, m), jax.random.normal(ke, (m, s, n)),
-                 marg[jax.random.randint(km, (m, s), 0, marg.shape[0])])
+    u = uniform_hemisphere(ku, m - m_pool)
+    if m_pool:
+        pl = jnp.asarray(np.asarray(pool, float))
+        u = jnp.concatenate([pl[jax.random.randint(kp[0], (m_pool,), 0, pl.shape[0])], u], axis=0)
+    return Draws(u, jax.random.normal(ke, (m, s, n)), marg[jax.random.randint(km, (m, s), 0, marg.shape[0])])
 
 
 def soft_correlation(y, h, g_cand):
