@@ -121,6 +121,10 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
                 radio=None) -> dict:
     """Fly one mission; returns the JSON-able result (see ``wi2sar mission --help``).
 
+    ``vehicle``: "sim" = the built-in vehicle, lock-step, homed at the plan's first waypoint; else a MAVLink
+    connection (``--vehicle CONN``, e.g. ArduPilot SITL): the scenario is placed around that autopilot's home
+    (its centre moved so the home sits at the plan's first waypoint; "placed" in ``mission.jsonl``).
+
     ``radio``: None = the simulated ``RadioWorld``; else a source with its interface (``mission.live.FrameSource``:
     live monitor capture + hostapd, or replayed captures) -- everything after the frame bytes is the same."""
     import jax  # noqa: F401 -- import before timing (first import is slow)
@@ -141,7 +145,7 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
         vehicle_state,
     )
     from wi2sar.mission.guide import estimate as to_estimate
-    from wi2sar.mission.vehicles import MavVehicle
+    from wi2sar.mission.vehicles import MavVehicle, placed_center, placed_scenario
     from wi2sar.runtime import nicmap, wpa
     from wi2sar.runtime.aggregate import SnapshotAggregator
     from wi2sar.runtime.frame import MalformedFrame, mac_bytes, mac_str
@@ -202,7 +206,15 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
                          conn=None if vehicle == "sim" else vehicle, log=tlog)
     except Exception as exc:  # noqa: BLE001 -- LinkError or socket errors: one line for the user
         raise UserError(f"--vehicle {vehicle}: cannot connect ({exc})") from None
-    veh.start(sc.drone.alt_m)
+    veh.ready()
+    if not veh.sim:  # a real autopilot: the scenario is placed around its home (geometry relative to the centre)
+        home = veh.home()
+        sc = placed_scenario(sc, *placed_center(home[0], home[1], home_ne))
+        veh.place(sc.area.center_lat_deg, sc.area.center_lon_deg)
+        splan, items = survey(sc, spacing)
+        log.write("placed", 0.0, home_lat_deg=home[0], home_lon_deg=home[1], home_ne_m=list(home_ne),
+                  center_lat_deg=sc.area.center_lat_deg, center_lon_deg=sc.area.center_lon_deg)
+    veh.take_off(sc.drone.alt_m)
     from wi2sar.mission.estimation import BATCHES
 
     for b in BATCHES:  # compile the jitted search (each padded batch size) and the fusion before the clock runs

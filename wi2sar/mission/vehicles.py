@@ -3,17 +3,22 @@ autopilot (``--vehicle CONN``), both driven through ``wi2sar.flight.link.Autopil
 
 Decisions use only what the autopilot *reports* (:meth:`MavVehicle.reported`); the radio world uses the
 truth (:meth:`MavVehicle.truth_pose`) -- for a real autopilot (e.g. ArduPilot SITL) the truth is its report.
-All positions are NED metres around the scenario's area centre (a ``LocalFrame``), whatever the home is.
+All positions are NED metres around the scenario's area centre (a ``LocalFrame``), whatever the home is; for a
+real autopilot the scenario is first placed around its home (:func:`placed_center`, :func:`placed_scenario`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
 from wi2sar.frames import rotation_from_euler
+
+if TYPE_CHECKING:
+    from wi2sar.sim.scenario import Scenario
 
 # streams the mission needs (vehicle-time rates): attitude with every radio tick, position at 5 Hz; the
 # survey's current item at 2 Hz (the item an interrupted survey resumes at, and 'plan complete')
@@ -44,6 +49,32 @@ def frame_map(src, dst, span_m: float = 1000.0) -> tuple[np.ndarray, np.ndarray]
     n, e, _ = dst.to_ned(lat, lon, np.zeros(3))
     q = np.c_[n, e]
     return (q[1:] - q[0]).T / span_m, q[0]
+
+
+def placed_center(home_lat_deg: float, home_lon_deg: float, home_ne_m: tuple[float, float],
+                  iterations: int = 3) -> tuple[float, float]:
+    """The area centre (lat_deg, lon_deg) that puts a vehicle's home at ``home_ne_m`` (north, east metres from
+    the centre in the centre's ``LocalFrame``): a fixed point (each step moves the centre by the residual;
+    sub-millimetre after two steps over a search area)."""
+    from wi2sar.flight.geodesy import LocalFrame
+
+    lat, lon, _ = LocalFrame(home_lat_deg, home_lon_deg, 0.0).from_ned(-home_ne_m[0], -home_ne_m[1], 0.0)
+    for _ in range(iterations):
+        c = LocalFrame(float(lat), _wrap_lon(float(lon)), 0.0)
+        n, e, _ = c.to_ned(home_lat_deg, home_lon_deg, 0.0)
+        lat, lon, _ = c.from_ned(n - home_ne_m[0], e - home_ne_m[1], 0.0)
+    return float(lat), _wrap_lon(float(lon))
+
+
+def placed_scenario(sc: Scenario, center_lat_deg: float, center_lon_deg: float) -> Scenario:
+    """``sc`` with its area centre moved to (lat, lon); everything given relative to the centre (victims,
+    bystanders, vegetation, the survey) keeps its geometry."""
+    return dataclasses.replace(sc, area=dataclasses.replace(sc.area, center_lat_deg=float(center_lat_deg),
+                                                            center_lon_deg=float(center_lon_deg)))
+
+
+def _wrap_lon(lon_deg: float) -> float:
+    return (lon_deg + 180.0) % 360.0 - 180.0
 
 
 class MavVehicle:
@@ -90,12 +121,39 @@ class MavVehicle:
     # -- start -----------------------------------------------------------------------------------------------
     def start(self, alt_m: float, timeout_s: float = 180.0) -> None:
         """Streams, readiness, GUIDED, arm, takeoff to ``alt_m`` (every wait bounded)."""
+        self.ready(timeout_s)
+        self.take_off(alt_m)
+
+    def ready(self, timeout_s: float = 180.0) -> None:
+        """Streams and readiness (GPS, EKF, home, pre-arm); bounded."""
         self.link.request_streams(MISSION_RATES_HZ)
         self.link.wait_ready(timeout_s)
+
+    def take_off(self, alt_m: float) -> None:
+        """GUIDED, arm, takeoff to ``alt_m`` above home (bounded)."""
         self.link.set_mode("GUIDED")
         self.link.arm()
         self.link.takeoff(alt_m)
         self.link.wait_altitude(alt_m, timeout_s=120.0)
+
+    def home(self) -> tuple[float, float]:
+        """The autopilot's home (lat_deg, lon_deg): HOME_POSITION, else its current (first) reported position."""
+        from wi2sar.flight.link import LinkError
+
+        tel = self.link.telemetry
+        if tel.home is not None:
+            return float(tel.home[0]), float(tel.home[1])
+        if tel.lat_deg is not None:
+            return float(tel.lat_deg), float(tel.lon_deg)
+        raise LinkError("no HOME_POSITION and no GLOBAL_POSITION_INT yet")
+
+    def place(self, center_lat_deg: float, center_lon_deg: float) -> None:
+        """Re-centre the local frame (an external vehicle: before takeoff, once the scenario is placed)."""
+        from wi2sar.flight.geodesy import LocalFrame
+
+        if self.server is not None:
+            raise ValueError("MavVehicle.place: the built-in vehicle starts at the scenario's home already")
+        self.center = LocalFrame(float(center_lat_deg), float(center_lon_deg), 0.0)
 
     # -- state -----------------------------------------------------------------------------------------------
     def reported(self) -> Reported:
@@ -152,4 +210,4 @@ class MavVehicle:
             self.server.close()
 
 
-__all__ = ["MavVehicle", "Reported", "MISSION_RATES_HZ", "frame_map"]
+__all__ = ["MavVehicle", "Reported", "MISSION_RATES_HZ", "frame_map", "placed_center", "placed_scenario"]
