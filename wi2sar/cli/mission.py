@@ -53,6 +53,10 @@ def _run(args: argparse.Namespace) -> int:
 
         if not args.config:
             raise UserError("--radio live needs --config onboard.toml (example: runtime/onboard.toml)")
+        if not args.dry_run:  # onboard: one small estimate per tick, latency over throughput (wi2sar bench estimator)
+            from wi2sar.doa.finder import low_latency_dispatch
+
+            low_latency_dispatch()
         return run_live(args.config, args.vehicle, args.dry_run, lambda s: print(s, file=sys.stderr),
                         scenario=args.scenario, out=args.out, progress=not args.quiet)
     if not args.scenario:
