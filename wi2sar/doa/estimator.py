@@ -185,9 +185,10 @@ def _patch(u0: jax.Array, step: jax.Array, half: int = 1) -> jax.Array:
     return p / jnp.linalg.norm(p, axis=1, keepdims=True)
 
 
-def _quadratic_peak(u0, cand, sc, step, peak):
+def _quadratic_peak(u0, cand, sc, step, peak, norm=jnp.linalg.norm, argmax=None):
     """Newton step on the quadratic through 3 x 3 patch scores (rows b = -1, 0, 1; columns a = -1, 0, 1,
-    as :func:`_patch` orders them); falls back to the best sample if not a clear interior maximum."""
+    as :func:`_patch` orders them); falls back to the best sample if not a clear interior maximum.
+    ``norm`` / ``argmax`` (default :func:`first_argmax`) let the one-snapshot path pass its unrolled kernels."""
     s = sc.reshape(3, 3)
     ga = (s[1, 2] - s[1, 0]) / 2
     gb = (s[2, 1] - s[0, 1]) / 2
@@ -206,8 +207,8 @@ def _quadratic_peak(u0, cand, sc, step, peak):
     tb = (cand[7] - u0) / jnp.tan(step)
     uq = u0 + jnp.tan(step * da) * ta + jnp.tan(step * db) * tb
     uq = uq.at[2].set(jnp.maximum(uq[2], 0.0))
-    uq = uq / jnp.linalg.norm(uq)
-    k, top = first_argmax(sc)
+    uq = uq / norm(uq)
+    k, top = (argmax or first_argmax)(sc)
     best_u = jnp.where(top > peak, cand[k], u0)
     best = jnp.maximum(top, peak)
     use_q = ok & (pred >= best)
@@ -419,33 +420,6 @@ def _cols1(table: GridTable, cand: jax.Array) -> jax.Array:
     return c[..., 0] + f * (c[..., 1] + f * (c[..., 2] + f * c[..., 3]))
 
 
-def _quadratic_peak1(u0, cand, sc, step, peak):
-    """:func:`_quadratic_peak` with the unrolled argmax and norm."""
-    s = sc.reshape(3, 3)
-    ga = (s[1, 2] - s[1, 0]) / 2
-    gb = (s[2, 1] - s[0, 1]) / 2
-    haa = s[1, 2] - 2 * s[1, 1] + s[1, 0]
-    hbb = s[2, 1] - 2 * s[1, 1] + s[0, 1]
-    hab = (s[2, 2] - s[2, 0] - s[0, 2] + s[0, 0]) / 4
-    det = haa * hbb - hab * hab
-    ok = (haa < 0) & (det > 0)
-    sdet = jnp.where(ok, det, 1.0)
-    da = -(hbb * ga - hab * gb) / sdet
-    db = -(haa * gb - hab * ga) / sdet
-    ok = ok & (jnp.abs(da) <= 1.0) & (jnp.abs(db) <= 1.0)
-    pred = s[1, 1] + 0.5 * (ga * da + gb * db)
-    ta = (cand[5] - u0) / jnp.tan(step)
-    tb = (cand[7] - u0) / jnp.tan(step)
-    uq = u0 + jnp.tan(step * da) * ta + jnp.tan(step * db) * tb
-    uq = uq.at[2].set(jnp.maximum(uq[2], 0.0))
-    uq = uq / _norm3(uq)
-    k, top = _uargmax(sc)
-    best_u = jnp.where(top > peak, cand[k], u0)
-    best = jnp.maximum(top, peak)
-    use_q = ok & (pred >= best)
-    return jnp.where(use_q, uq, best_u), jnp.where(use_q, pred, best)
-
-
 def _single_fast(table: GridTable, y: jax.Array, mask: jax.Array, levels: int, lobe_deg: float,
                  cone_deg: float | None, margin: bool = True) -> Estimate:
     """The correlation search for one snapshot y, mask (N,) on an axisymmetric table (:func:`_fast_ok`), in few
@@ -474,7 +448,7 @@ def _single_fast(table: GridTable, y: jax.Array, mask: jax.Array, levels: int, l
         c1 = _usum(m[:, None] * gc)
         sc = _rho(_usum(yn[:, None] * gc), _usum(m[:, None] * (gc * gc)) - c1 * c1 / jnp.maximum(n, 1.0), n)
         if level == levels - 1:
-            u, peak = _quadratic_peak1(u, cand, sc, step, peak)
+            u, peak = _quadratic_peak(u, cand, sc, step, peak, norm=_norm3, argmax=_uargmax)
         else:
             j, best = _uargmax(sc)
             u = jnp.where(best > peak, cand[j], u)
