@@ -74,6 +74,32 @@ def test_ring_and_log_replay(tmp_path, captures):
     assert read_log(tmp_path / "s.jsonl") == [{"a": 1}, {"a": 2}]
 
 
+def test_buffered_log_writes_every_line_in_order_and_appends(tmp_path, monkeypatch):
+    import numpy as np
+
+    from wi2sar.runtime import records
+
+    clock = [0.0]
+    monkeypatch.setattr(records.time, "monotonic", lambda: clock[0])
+    path = tmp_path / "b.jsonl"
+    log = SnapshotLog(path, flush_s=0.25)
+    log.append({"k": 0, "v": float("nan"), "a": np.arange(2, dtype=np.int16), "b": b"ssid\x00"})
+    log.append({"k": 1})
+    assert path.read_text() == ""  # gathered: nothing written before flush_s has passed
+    clock[0] = 0.3
+    log.append({"k": 2})  # flush_s passed: the three lines go out together
+    assert [r["k"] for r in read_log(path)] == [0, 1, 2]
+    log.append({"k": 3})
+    log.close()  # closing writes what is left
+    rows = read_log(path)
+    assert [r["k"] for r in rows] == [0, 1, 2, 3]
+    assert rows[0] == {"k": 0, "v": None, "a": [0, 1], "b": "ssid"}  # strict JSON: NaN as null, bytes as text
+    log = SnapshotLog(path)  # unbuffered (a real flight): written at once, after the earlier lines
+    log.append({"k": 4})
+    assert [r["k"] for r in read_log(path)] == [0, 1, 2, 3, 4]
+    log.close()
+
+
 def test_replay_at_recorded_speed_sleeps(captures):
     now = [0.0]
     slept = []

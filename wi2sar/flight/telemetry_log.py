@@ -1,4 +1,4 @@
-"""Append-only JSON-lines log of telemetry and every command (one object per line, flushed per line).
+"""Append-only JSON-lines log of telemetry and every command (one object per line, written per line on a flight).
 
 Each record: ``{"t_s": <link clock>, "wall_s": <unix time>, "kind": ..., ...fields}``. The file is opened
 in append mode and never rewritten; :func:`read_log` reads it back (skipping a torn last line).
@@ -7,54 +7,41 @@ in append mode and never rewritten; :func:`read_log` reads it back (skipping a t
 from __future__ import annotations
 
 import json
-import math
 import time
 from pathlib import Path
 from typing import Any
 
-
-def _clean(v: Any) -> Any:
-    if isinstance(v, float):
-        return v if math.isfinite(v) else None
-    if isinstance(v, (bytes, bytearray)):
-        return v.decode(errors="replace").rstrip("\x00")
-    if isinstance(v, (list, tuple)):
-        return [_clean(x) for x in v]
-    if isinstance(v, dict):
-        return {str(k): _clean(x) for k, x in v.items()}
-    if hasattr(v, "tolist"):
-        return _clean(v.tolist())
-    return v
+from wi2sar.runtime.records import _clean, json_line
 
 
 class TelemetryLog:
-    """``log.write(kind, t_s, **fields)``; ``None`` path = in-memory only (``records``)."""
+    """``log.write(kind, t_s, **fields)``; ``None`` path = in-memory only (``records``). ``flush_s``: 0 writes
+    each line at once (a real flight), > 0 gathers lines for that many wall seconds
+    (:class:`wi2sar.runtime.records.LineWriter`; a simulated mission at 100x real time)."""
 
-    def __init__(self, path: str | Path | None = None, keep: bool = False):
+    def __init__(self, path: str | Path | None = None, keep: bool = False, flush_s: float = 0.0):
+        from wi2sar.runtime.records import LineWriter
+
         self.path = Path(path) if path is not None else None
-        self._fh = None
-        if self.path is not None:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._fh = open(self.path, "a", buffering=1)
+        self._w = LineWriter(self.path, flush_s) if self.path is not None else None
         self.keep = keep or self.path is None
         self.records: list[dict] = []
 
     def write(self, kind: str, t_s: float | None = None, **fields: Any) -> None:
         rec = {"t_s": t_s, "wall_s": round(time.time(), 3), "kind": kind, **fields}
-        if self._fh is not None:
-            try:
-                line = json.dumps(rec, separators=(",", ":"), allow_nan=False)
-            except (TypeError, ValueError):  # numpy values, bytes, NaN: the slow path
-                rec = _clean(rec)
-                line = json.dumps(rec, separators=(",", ":"), default=str)
-            self._fh.write(line + "\n")
+        if self._w is not None:
+            self._w.write(json_line(rec))
         if self.keep:
             self.records.append(_clean(rec))
 
+    def flush(self) -> None:
+        if self._w is not None:
+            self._w.flush()
+
     def close(self) -> None:
-        if self._fh is not None:
-            self._fh.close()
-            self._fh = None
+        if self._w is not None:
+            self._w.close()
+            self._w = None
 
 
 def read_log(path: str | Path) -> list[dict]:

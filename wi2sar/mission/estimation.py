@@ -121,13 +121,16 @@ class Fusion:
         self.params = fusion.FusionParams(max_gap_s=max_gap_s, range_m=range_m)
         self.kappa = kappa_per_quality
         self.outlier, self.cap_rad, self.window_s, self.robust = outlier, math.radians(cap_deg), window_s, robust
+        self._fresh = self.f.FusionState(*(np.asarray(x) for x in fusion.init(self.grid)))  # (built once)
         self.states: dict[bytes, object] = {}
         self.latest: dict[bytes, WorldEstimate] = {}
         self.windows: dict[bytes, list[WorldEstimate]] = {}
 
     def update(self, target: bytes, ests: list[WorldEstimate], speed_ms: float) -> WorldEstimate:
         """Fuse the estimates of one tick (summed log-likelihoods at the latest time) into ``target``'s state."""
-        st = self.states.get(target) or self.f.init(self.grid)
+        st = self.states.get(target)
+        if st is None:
+            st = self._fresh
         kappa = [self.kappa * max(est.quality, 0.05) ** 2 for est in ests]
         last = ests[-1]
         if self.robust:  # one jitted call and one device->host copy per tick (fusion.robust_step)
@@ -149,11 +152,24 @@ class Fusion:
             r = float(np.linalg.norm((p / p.sum()) @ np.asarray(self.grid.dirs, float)))
         self.states[target] = st
         b, e = bearing_from_world_dir(v)
-        win = [w for w in self.windows.get(target, []) if last.t_s - w.t_s <= self.window_s] + list(ests)
-        self.windows[target] = win
-        fused = WorldEstimate(last.t_s, float(b), float(e), r, v, -1, *window_stats(win))
+        fused = WorldEstimate(last.t_s, float(b), float(e), r, v, -1, *self._window(target, ests, last.t_s))
         self.latest[target] = fused
         return fused
+
+    def _window(self, target: bytes, ests: list[WorldEstimate], t_s: float) -> tuple[float, float, float]:
+        """:func:`window_stats` of the target's snapshots of the last ``window_s`` (kept as arrays: up to 8
+        snapshots a tick over 8 s is a few hundred rows, re-stacked from objects every tick it cost 0.2 ms)."""
+        t_new = np.array([e.t_s for e in ests], float)
+        rss_new = np.array([e.rss_dbm for e in ests], float)
+        v_new = np.array([np.asarray(e.v_ned, float) for e in ests]).reshape(-1, 3)
+        old = self.windows.get(target)
+        if old is not None:
+            keep = t_s - old[0] <= self.window_s
+            t_new = np.concatenate([old[0][keep], t_new])
+            rss_new = np.concatenate([old[1][keep], rss_new])
+            v_new = np.concatenate([old[2][keep], v_new])
+        self.windows[target] = (t_new, rss_new, v_new)
+        return _window_stats(rss_new, v_new)
 
     def reset(self, target: bytes) -> None:
         self.states.pop(target, None)
@@ -174,9 +190,15 @@ def _padded_rows(vs: list, kappa: list[float], dtype: np.dtype) -> tuple[np.ndar
 
 def window_stats(ests: list[WorldEstimate]) -> tuple[float, float, float]:
     """(median best-chain RSS dBm, mean resultant length, depression rad of the vector mean) of snapshots."""
-    rss = np.array([e.rss_dbm for e in ests], float)
-    level = float(np.median(rss[np.isfinite(rss)])) if np.isfinite(rss).any() else float("nan")
-    m = np.mean(np.stack([np.asarray(e.v_ned, float) for e in ests]), axis=0)
+    return _window_stats(np.array([e.rss_dbm for e in ests], float),
+                         np.stack([np.asarray(e.v_ned, float) for e in ests]))
+
+
+def _window_stats(rss: np.ndarray, v_ned: np.ndarray) -> tuple[float, float, float]:
+    """:func:`window_stats` of best-chain RSS (n,) dBm and NED unit vectors (n, 3)."""
+    fin = np.isfinite(rss)
+    level = float(np.median(rss[fin])) if fin.any() else float("nan")
+    m = np.mean(v_ned, axis=0)
     r = float(np.linalg.norm(m))
     steep = float(math.asin(np.clip(m[2] / r, -1.0, 1.0))) if r > 0 else float("nan")
     return level, r, steep

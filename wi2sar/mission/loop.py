@@ -58,31 +58,36 @@ class Track:
 
 
 class JsonLog:
-    """Append-only JSON lines (O_APPEND)."""
+    """Append-only JSON lines (O_APPEND); ``flush_s``: see :class:`wi2sar.runtime.records.LineWriter`."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, flush_s: float = 0.0):
         from wi2sar.runtime.records import SnapshotLog
 
-        self._log = SnapshotLog(path)
+        self._log = SnapshotLog(path, flush_s)
 
     def write(self, event: str, t_s: float, **kw) -> None:
         self._log.append({"event": event, "t_s": round(float(t_s), 4), **kw})
+
+    def flush(self) -> None:
+        self._log.flush()
 
     def close(self) -> None:
         self._log.close()
 
 
 class _Timer:
-    """Wall seconds per section (``s``) and this process's CPU seconds per section (``cpu``: on a shared
-    machine the wall split depends on the load, the CPU split much less)."""
+    """Wall seconds per section (``s``) and CPU seconds of the loop's thread per section (``cpu``: on a shared
+    machine the wall split depends on the load, the CPU split much less). The thread's clock, not the
+    process's: reading the process CPU clock sums over every thread (XLA's pool included) and cost up to
+    ~60 us a read while those threads were busy -- 12 % of the loop at six reads a tick."""
 
     def __init__(self):
         self.s = defaultdict(float)
         self.cpu = defaultdict(float)
-        self._c = time.process_time()
+        self._c = time.thread_time()
 
     def add(self, key: str, t0: float) -> float:
-        t, c = time.perf_counter(), time.process_time()
+        t, c = time.perf_counter(), time.thread_time()
         self.s[key] += t - t0
         self.cpu[key] += c - self._c
         self._c = c
@@ -90,7 +95,7 @@ class _Timer:
 
     def mark(self) -> float:
         """Start a section here (wall and CPU)."""
-        self._c = time.process_time()
+        self._c = time.thread_time()
         return time.perf_counter()
 
 
@@ -164,9 +169,12 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
         raise UserError(f"--out {out}: cannot create ({exc.strerror})") from None
     wall0 = time.perf_counter()
     timer = _Timer()
-    log = JsonLog(out / "mission.jsonl")
-    dlog = JsonLog(out / "decisions.jsonl")
-    slog = JsonLog(out / "snapshots.jsonl")
+    # a real flight (live radios or an external autopilot) writes every line at once; the simulated one, at 100x
+    # real time, gathers them for a quarter of a wall second (flushed on every exit path below)
+    flush_s = 0.25 if radio is None and vehicle == "sim" else 0.0
+    log = JsonLog(out / "mission.jsonl", flush_s)
+    dlog = JsonLog(out / "decisions.jsonl", flush_s)
+    slog = JsonLog(out / "snapshots.jsonl", flush_s)
     layout = load_layout(sc.resolve(sc.drone.layout))
     template, beam_desc = load_beam(sc)
     world = RadioWorld(sc, layout, seed, beam=Beam(layout.look_dirs(), template)) if radio is None else radio
@@ -197,7 +205,7 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
     try:
         from wi2sar.flight.telemetry_log import TelemetryLog
 
-        tlog = TelemetryLog(out / "telemetry.jsonl")
+        tlog = TelemetryLog(out / "telemetry.jsonl", flush_s=flush_s)
     except Exception:  # noqa: BLE001 -- telemetry logging is optional
         tlog = None
     home_ne = (float(plan[0][0]), float(plan[0][1]))
@@ -514,7 +522,7 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
                         dx, dy, dz = st.pos_ned[0] - px, st.pos_ned[1] - py, st.pos_ned[2] - pz
                         if math.sqrt(dx * dx + dy * dy + dz * dz) <= rng_m:
                             truth_in_range[st.name] = rel_t
-            tw = timer.mark()
+            tw = timer.add("checks + decisions", tw)  # health checks, guidance, logs: every part of the loop is timed
             veh.advance(tick_s)
             tw = timer.add("vehicle + MAVLink", tw)
             if speed:
@@ -535,6 +543,9 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
         except Exception:  # noqa: BLE001
             pass
         ring.close()
+        for lg in (log, dlog, slog, tlog):
+            if lg is not None:
+                lg.flush()
 
     wall_s = time.perf_counter() - wall0
     cpu_loop_s = time.process_time() - cpu_loop0
@@ -566,6 +577,8 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
     log.close()
     dlog.close()
     slog.close()
+    if tlog is not None:
+        tlog.close()
     from wi2sar.mission.report import write_outputs
 
     write_outputs(out, sc, plan, track_xy, tracks, targets, world, veh.center, result, pictures=write_pictures)

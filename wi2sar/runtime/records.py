@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import json
+import math
 import os
+import time
 from pathlib import Path
+
+import orjson
 
 from wi2sar.runtime import pcap
 
@@ -64,22 +68,84 @@ class PcapngRing:
         self.close()
 
 
-class SnapshotLog:
-    """Append-only JSON lines (O_APPEND: existing lines are never rewritten)."""
+def _clean(v):
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, (bytes, bytearray)):
+        return v.decode(errors="replace").rstrip("\x00")
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    if isinstance(v, dict):
+        return {str(k): _clean(x) for k, x in v.items()}
+    if hasattr(v, "tolist"):
+        return _clean(v.tolist())
+    return v
 
-    def __init__(self, path: str | Path):
+
+def json_line(record: dict) -> bytes:
+    """One strict-JSON line (orjson, numpy values included; NaN and infinities written as null), bytes
+    decoded as text and non-string keys stringified on the slow path."""
+    try:
+        return orjson.dumps(record, option=orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_APPEND_NEWLINE)
+    except TypeError:
+        return orjson.dumps(_clean(record), default=str, option=orjson.OPT_APPEND_NEWLINE)
+
+
+class LineWriter:
+    """Append-only lines on an O_APPEND descriptor (existing lines are never rewritten).
+
+    ``flush_s`` = 0 writes every line at once (one syscall per line: a live flight loses nothing to a crash);
+    > 0 gathers lines and writes them when ``flush_s`` seconds of wall time have passed since the last write,
+    and on :meth:`flush`/:meth:`close` (a simulated mission at 100x real time writes thousands of lines per
+    second)."""
+
+    def __init__(self, path: str | Path, flush_s: float = 0.0, mode: int = 0o644):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+        self.fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, mode)
+        self.flush_s = float(flush_s)
+        self._buf: list[bytes] = []
+        self._last = time.monotonic()
 
-    def append(self, snapshot_or_dict) -> None:
-        d = snapshot_or_dict.to_json() if hasattr(snapshot_or_dict, "to_json") else snapshot_or_dict
-        os.write(self.fd, (json.dumps(d, separators=(",", ":")) + "\n").encode())
+    def write(self, line: bytes) -> None:
+        if self.flush_s <= 0.0:
+            os.write(self.fd, line)
+            return
+        self._buf.append(line)
+        now = time.monotonic()
+        if now - self._last >= self.flush_s:
+            self.flush(now)
+
+    def flush(self, now: float | None = None) -> None:
+        if self._buf and self.fd >= 0:
+            os.write(self.fd, b"".join(self._buf))
+            self._buf.clear()
+        self._last = time.monotonic() if now is None else now
 
     def close(self) -> None:
         if self.fd >= 0:
+            self.flush()
             os.close(self.fd)
             self.fd = -1
+
+
+class SnapshotLog:
+    """Append-only JSON lines (O_APPEND: existing lines are never rewritten); ``flush_s``: see
+    :class:`LineWriter`."""
+
+    def __init__(self, path: str | Path, flush_s: float = 0.0):
+        self.path = Path(path)
+        self._w = LineWriter(self.path, flush_s)
+
+    def append(self, snapshot_or_dict) -> None:
+        d = snapshot_or_dict.to_json() if hasattr(snapshot_or_dict, "to_json") else snapshot_or_dict
+        self._w.write(json_line(d))
+
+    def flush(self) -> None:
+        self._w.flush()
+
+    def close(self) -> None:
+        self._w.close()
 
     def __enter__(self):
         return self

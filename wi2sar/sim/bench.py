@@ -3,10 +3,13 @@
 The baseline is the wall clock: the ratio is simulated seconds per wall second of the mission loop (startup,
 JAX compilation -- cached across runs, see ``mission.loop.enable_compile_cache`` -- and the vehicle's 42 s
 pre-arm wait, in vehicle time, are reported separately). On a shared machine the wall ratio depends on the
-load (reported), so the ratio per CPU second of this process and the split of CPU seconds are reported beside.
+load (reported), so the ratio per CPU second of this process (all threads) and the split of the loop thread's
+CPU seconds are reported beside (XLA runs the fusion and estimator programs partly on its own threads, so their
+wall share exceeds their CPU share).
 The scenario is the paper's large-area search (five phones, bystanders, 2 m/s) with 100 m legs so the
 plan outlasts 15 minutes; the report says where the loop's time goes (radio world, parsing + handshake +
-aggregation, estimator, fusion, vehicle + MAVLink), in wall and in CPU seconds.
+aggregation, estimator, fusion, checks + decisions, vehicle + MAVLink), in wall and in CPU seconds; the sections
+cover the whole loop.
 """
 
 from __future__ import annotations
