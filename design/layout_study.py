@@ -5,7 +5,11 @@
 Per template, noise is fitted on the real flight residuals (wi2sar.array.montecarlo.fit_flight_noise) against
 that template; the optimiser uses that sigma and the flights' margin distribution. ``model-joint`` optimises
 the lens's contrast scale and element exponent jointly with the layout through the optics model (the MC then
-uses that lens's pattern, and its margins move with its on-axis gain). For each N, every objective variant
+uses that lens's pattern, and its margins move with its on-axis gain); ``model-joint-q`` frees the permittivity
+profile's exponent q too (eps = 1 + c (1 - (r/R)^q)), ``model-joint-cq`` contrast and q only (the printable
+lens variables; the element as the spec says); ``model-at:C/E/Q`` fixes the model lens at those values
+(noise fitted on the spec lens, margins moved by the on-axis gain, as for ``model-joint``) and optimises the
+layout alone. For each N, every objective variant
 (``OBJECTIVES``) runs from several starts (lattices, and the paper's layout at N = 10); the layout kept is the
 one with the lowest Monte-Carlo median on the selection seed. Every layout is then scored on evaluation seeds
 never used in optimisation or selection, with the flight estimator (:class:`wi2sar.doa.DirectionFinder`,
@@ -72,16 +76,29 @@ class Beam:
         from wi2sar.template.format import load_template
 
         self.model = None
+        self.noise_ref = None  # the template the noise is fitted against, if not ``base`` (model-at)
         if targ.startswith("gaussian:"):
             h = float(targ.split(":", 1)[1])
             self.base, self.name = gaussian_template(h), f"gaussian-{h:g}"
         elif targ in ("model", "measured"):
             p = ROOT / "templates" / f"{spec.name}-{targ}.npz"
             self.base, self.name = load_template(p), p.stem
-        elif targ == "model-joint":
-            self.model = optics_model_beam(spec)
-            self.name = f"{spec.name}-model-joint"
+        elif targ in ("model-joint", "model-joint-q", "model-joint-cq"):
+            # -q: the profile exponent q free too (third pass); -cq: contrast and q only (the element stays the spec's)
+            self.model = optics_model_beam(spec, profile_exponent=targ != "model-joint")
+            if targ == "model-joint-cq":
+                self.model = optics_model_beam(spec, bounds={k: v for k, v in self.model.bounds.items()
+                                                             if k != "element_exponent"})
+            self.name = f"{spec.name}-{targ}"
             self.base = self.template(self.model.params)
+        elif targ.startswith("model-at:"):  # the model lens fixed at contrast, element exponent, profile exponent
+            vals = [float(x) for x in targ.split(":", 1)[1].split("/")]
+            self.model = optics_model_beam(spec)
+            self.noise_ref = self.template(self.model.params)  # as model-joint: noise fitted on the spec lens
+            keys = ("contrast_scale", "element_exponent", "profile_exponent")
+            self.base = self.template(dict(zip(keys, vals, strict=True)))
+            self.model = None  # a plain template from here on (the layout alone is optimised)
+            self.name = f"{spec.name}-model-at-" + "-".join(f"{v:.3g}" for v in vals)
         else:
             self.base, self.name = load_template(targ), Path(targ).stem
         self.peak_ref = float(np.max(self.base.gain_db))
@@ -146,7 +163,10 @@ def study(spec, targ: str, args, out: Path) -> dict:
     from wi2sar.array.optimize import Objective, check_layout, constraints_for, layout_dirs_body, optimize_layout
 
     beam = Beam(targ, spec)
-    noise = fit_flight_noise(template_gain_fn(beam.base))
+    noise = fit_flight_noise(template_gain_fn(beam.base if beam.noise_ref is None else beam.noise_ref))
+    if beam.noise_ref is not None:  # the fixed lens's on-axis gain moves every margin (as for model-joint)
+        noise = noise._replace(margin_db=noise.margin_db + float(np.max(beam.base.gain_db))
+                               - float(np.max(beam.noise_ref.gain_db)))
     margin = float(np.median(noise.margin_db))
     margins = tuple(float(x) for x in np.percentile(noise.margin_db, np.linspace(2, 98, 25)))
     print(f"[{beam.name}] noise fit: sigma {noise.sigma_db:.2f} dB, median margin {margin:.1f} dB", file=sys.stderr)
@@ -216,6 +236,10 @@ def study(spec, targ: str, args, out: Path) -> dict:
                      "flight_ambiguous": r_f["ambiguous_fraction"], "flightB_median_deg": r_b["median_error_deg"],
                      "flightB_p80_deg": r_b["p80_error_deg"],
                      "constraints_ok": check_layout(layout_dirs_body(lay, spec), cons)["ok"]})
+        for sd in (int(x) for x in args.extra_seeds.split(",") if x):  # robustness: more uniform-hemisphere seeds
+            r_x = mc(lay, lens, args.trials, sd)
+            rows[-1].setdefault("extra_seeds", {})[str(sd)] = {"median_deg": r_x["median_error_deg"],
+                                                                "p80_deg": r_x["p80_error_deg"]}
         print(json.dumps(rows[-1]), file=sys.stderr)
     base = rows[0]
     sel_rows = {r["n"]: r for r in rows if r["selected"]}
@@ -242,7 +266,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--lens", default=str(ROOT / "lenses" / "wifi-5g-15cm.toml"))
     ap.add_argument("--templates", default="model,model-joint,gaussian:60,measured",
-                    help="comma list of 'model', 'model-joint', 'measured', 'gaussian:HPBW' or a template .npz")
+                    help="comma list of 'model', 'model-joint', 'model-joint-q', 'model-joint-cq', 'model-at:C/E/Q', "
+                         "'measured', "
+                         "'gaussian:HPBW' or a template .npz")
     ap.add_argument("--objectives", default="err", help=f"comma list of {sorted(OBJECTIVES)}")
     ap.add_argument("--trials", type=int, default=3000, help="evaluation trials (seeds 1 and 2)")
     ap.add_argument("--select-trials", type=int, default=1000, help="start-selection trials (seed 100)")
@@ -258,6 +284,8 @@ def main(argv=None) -> int:
     ap.add_argument("--starts", default="", help="keep only these starts (comma list, e.g. lattice1,paper)")
     ap.add_argument("--spread", type=int, default=0,
                     help="instead of optimising: score this many random feasible layouts (N = first of --sizes)")
+    ap.add_argument("--extra-seeds", default="",
+                    help="also score every table row on these uniform-hemisphere MC seeds (comma list; robustness)")
     ap.add_argument("--out", default=str(ROOT / "out" / "layout_study"))
     args = ap.parse_args(argv)
 

@@ -120,7 +120,7 @@ def test_joint_optimisation_through_the_optics_model(spec):
     layout, rep = optimize_layout(spec, None, 4, steps=8, objective=SMALL, model=optics_model_beam(spec),
                                   progress=False)
     assert rep["loss_last"] < rep["loss_first"]
-    assert set(rep["lens_params"]) == {"contrast_scale", "element_exponent"}
+    assert set(rep["lens_params"]) == {"contrast_scale", "element_exponent", "profile_exponent"}
 
 
 def test_truth_weights_focus_band():

@@ -116,17 +116,26 @@ def model_gain_fn(pattern_db: Callable, dtheta_deg: float = 2.0) -> Callable:
 FAST_OPTICS = {"n_core": 80, "n_len": 5}
 
 
-def optics_model_beam(spec, bounds: dict | None = None, fast: bool = True) -> ModelBeam:
+def joint_lens_bounds(eps_max: float, profile_exponent: bool = True) -> dict:
+    """Joint lens variables and their bounds: contrast scale (1 + contrast <= eps_PLA), element exponent and
+    (``profile_exponent``) the profile exponent q; without it, the variables of the first two passes of
+    ``design/layout_study.md``."""
+    b = {"contrast_scale": (0.3, min(1.9, eps_max - 1.0 - 1e-3)), "element_exponent": (0.0, 6.0)}
+    return {**b, "profile_exponent": (1.0, 4.0)} if profile_exponent else b
+
+
+def optics_model_beam(spec, bounds: dict | None = None, fast: bool = True, profile_exponent: bool = True) -> ModelBeam:
     """The optics engineer's differentiable lens+element pattern (:mod:`wi2sar.optics`) as a ModelBeam over
-    ``contrast_scale`` and ``element_exponent`` (defaults from the spec; bounds keep 1 + contrast <= eps_PLA).
-    fast: use :data:`FAST_OPTICS` (the solver's defaults otherwise)."""
+    ``contrast_scale``, ``element_exponent`` and (``profile_exponent``) q of eps = 1 + c (1 - (r/R)^q), starting
+    from the spec's values, inside ``bounds`` (default :func:`joint_lens_bounds`). fast: use :data:`FAST_OPTICS`
+    (the solver's defaults otherwise)."""
     from wi2sar.optics import default_config, params_from_spec, pattern_db
 
     base = params_from_spec(spec, profile="spec")
     cfg = default_config(base.radius_m, base.freq_hz, probe="element", **(FAST_OPTICS if fast else {}))
-    eps_max = spec.material.eps_r
-    bounds = bounds or {"contrast_scale": (0.3, min(1.9, eps_max - 1.0 - 1e-3)), "element_exponent": (0.0, 6.0)}
-    params = {k: float(np.clip(getattr(base, k), *bounds[k])) for k in bounds}
+    bounds = bounds or joint_lens_bounds(spec.material.eps_r, profile_exponent)
+    start = base._replace(profile_exponent=2.0 if base.profile_exponent is None else base.profile_exponent)
+    params = {k: float(np.clip(getattr(start, k), *bounds[k])) for k in bounds}
 
     def pat(p, theta):
         return pattern_db(base._replace(**p), theta, cfg)

@@ -101,7 +101,8 @@ def step_report(ctx: dict) -> dict:
     report = {
         "lens": {"name": spec.name, "source": spec.source, "hash": spec.hash(), "freq_hz": spec.freq_hz,
                  "radius_m": spec.radius_m, "diameter_wavelengths": round(spec.diameter_wavelengths, 3),
-                 "profile": {"floor": spec.profile.floor, "contrast_scale": spec.profile.contrast_scale},
+                 "profile": {"floor": spec.profile.floor, "contrast_scale": spec.profile.contrast_scale,
+                             "exponent": spec.profile.exponent},
                  "material": {"eps_r": spec.material.eps_r, "loss_tangent": spec.material.loss_tangent},
                  "fabrication": {"cell_m": spec.fabrication.cell_m, "skin_m": spec.fabrication.skin_m,
                                  "mixing_rule": spec.fabrication.mixing_rule},
@@ -120,7 +121,8 @@ def step_report(ctx: dict) -> dict:
     lines = [f"# Design report: {spec.name}", "",
              f"- band {spec.freq_hz / 1e9:.3f} GHz, radius {spec.radius_m * 1e3:.1f} mm "
              f"({spec.diameter_wavelengths:.2f} wavelengths across); profile floor {spec.profile.floor}, "
-             f"contrast x{spec.profile.contrast_scale}; skin {spec.fabrication.skin_m * 1e3:.1f} mm; "
+             f"contrast x{spec.profile.contrast_scale}, exponent {spec.profile.exponent:g}; "
+             f"skin {spec.fabrication.skin_m * 1e3:.1f} mm; "
              f"PLA eps {spec.material.eps_r}, tan d {spec.material.loss_tangent}",
              f"- spec hash `{spec.hash()}`, from `{spec.source}`", "",
              "## Receive pattern (wave-exact graded-sphere model)", "",

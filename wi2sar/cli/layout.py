@@ -4,7 +4,7 @@
         [--steps K] [--plot PNG] [--json]
 
 ``--template`` is a wi2sar-template/1 file, or ``gaussian:HPBW_DEG`` for an analytic beam, or ``model`` to
-optimise the lens's contrast scale and element exponent jointly through the optics model.
+optimise the lens's contrast scale, element exponent and profile exponent jointly through the optics model.
 
 The objective is the flight estimator's expected error at the flight noise level (:mod:`wi2sar.array.surrogate`)
 plus a light Fisher-bound and ambiguity term. Noise: by default sigma and the link-margin distribution are

@@ -9,7 +9,7 @@ Differentiable beam model (for layout co-optimisation)::
     jax.grad(lambda p: loss(pattern_db(p, theta_rad, cfg)))(p)   # grads for every leaf of p
 
 ``OpticsParams`` leaves: radius_m, freq_hz, contrast_scale, floor, skin_m, material_eps, loss_tangent,
-element_exponent, element_back_db, element_width_m, element_length_m. Pass ``cfg`` explicitly under
+element_exponent, element_back_db, element_width_m, element_length_m, profile_exponent. Pass ``cfg`` explicitly under
 jit/grad (its ``n_max`` is static); ``pattern_db`` is jit-able with ``cfg`` static. One 1-deg pattern of the
 default lens takes about 2 ms (point probe) to 4 ms (element)
 after compilation on this CPU. Cuts and figures: ``cuts_db`` ((2, T): E, H planes),

@@ -2,12 +2,13 @@
 
 Permittivity (relative, complex, exp(-i w t) convention so loss is +i):
 
-    eps(r) = max(floor, 1 + contrast_scale (1 - (r/R)^2)) * (1 + i tan_d * alpha(r)),
+    eps(r) = max(floor, 1 + contrast_scale (1 - (r/R)^q)) * (1 + i tan_d * alpha(r)),
 
 with alpha(r) = (eps' - 1)/(eps_m - 1) the PLA fraction of the linear rule (loss scales with the PLA
-present), and an optional solid skin of thickness ``skin_m`` (eps_m (1 + i tan_d)) replacing the outer
-shell. ``profile``: "ideal" (floor 1, contrast 1, lossless, no skin), "truncated" (the spec's floor, contrast
-1, lossless, no skin) or "spec" (everything as the spec says, skin and loss included).
+present), q = ``profile_exponent`` (None: 2, the Luneburg profile; differentiable when a number), and an
+optional solid skin of thickness ``skin_m`` (eps_m (1 + i tan_d)) replacing the outer shell. ``profile``:
+"ideal" (floor 1, contrast 1, q 2, lossless, no skin), "truncated" (the spec's floor, contrast 1, q 2,
+lossless, no skin) or "spec" (everything as the spec says, skin, loss and ``[profile] exponent`` included).
 """
 
 from __future__ import annotations
@@ -33,6 +34,9 @@ class OpticsParams(NamedTuple):
     element_back_db: float = -15.0
     element_width_m: float = 0.010
     element_length_m: float = 0.030
+    # q of eps = 1 + c (1 - (r/R)^q); None = 2, evaluated as before q existed (no leaf: not differentiable; give
+    # 2.0 to differentiate in q). Last, so that positional construction is unchanged.
+    profile_exponent: float | None = None
 
 
 def params_from_spec(spec, profile: str = "spec", freq_hz: float | None = None,
@@ -58,6 +62,7 @@ def params_from_spec(spec, profile: str = "spec", freq_hz: float | None = None,
     if profile == "truncated":
         return OpticsParams(contrast_scale=1.0, floor=spec.profile.floor, **common)
     return OpticsParams(contrast_scale=spec.profile.contrast_scale, floor=spec.profile.floor,
+                        profile_exponent=None if spec.profile.exponent == 2.0 else spec.profile.exponent,
                         skin_m=min(spec.fabrication.skin_m, 0.25 * r), loss_tangent=spec.material.loss_tangent,
                         **common)
 
@@ -68,12 +73,24 @@ def as_arrays(p: OpticsParams, dtype=None) -> OpticsParams:
     if dtype is None:
         typed = [v.dtype for v in p if hasattr(v, "dtype") and jnp.issubdtype(v.dtype, jnp.floating)]
         dtype = jnp.result_type(*typed) if typed else jnp.result_type(float)
-    return OpticsParams(*(jnp.asarray(v, dtype=dtype) for v in p))
+    return OpticsParams(*(None if v is None else jnp.asarray(v, dtype=dtype) for v in p))
+
+
+def radial_power(r_over_R, q):
+    """(r/R)^q for r/R >= 0, differentiable in both (gradient 0 in q and finite in r at r = 0 for q >= 1)."""
+    x = jnp.asarray(r_over_R)
+    safe = jnp.where(x > 0, x, 1.0)
+    return x * (x * safe ** (q - 2.0))
 
 
 def eps_real(p: OpticsParams, r_over_R):
-    """Real part of the core permittivity at normalized radius (...,) -> (...,)."""
-    return jnp.maximum(p.floor, 1.0 + p.contrast_scale * (1.0 - r_over_R**2))
+    """Real part of the core permittivity at normalized radius (...,) -> (...,).
+
+    ``profile_exponent`` None: the Luneburg q = 2 as it was always computed (``x**2``; the same XLA graph, so
+    earlier results hold bit for bit); a number (2.0 included, then equal to ~1e-16): the general (r/R)^q."""
+    q = p.profile_exponent
+    rq = r_over_R**2 if q is None else radial_power(r_over_R, q)
+    return jnp.maximum(p.floor, 1.0 + p.contrast_scale * (1.0 - rq))
 
 
 def eps_complex(p: OpticsParams, r_over_R):

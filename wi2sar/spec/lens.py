@@ -3,9 +3,9 @@
 Every key is checked: an unknown key, a wrong type, or a value out of range is refused with one
 :class:`~wi2sar.errors.UserError` line naming the file, the key and what was expected.
 
-Permittivity profile (relative, radial): ``eps(r) = max(floor, 1 + contrast_scale * (1 - (r/R)^2))`` for
-``kind = "luneburg"`` -- the ideal Luneburg lens is contrast 1, floor 1 (``eps = 2 - (r/R)^2``). The
-paper's lens truncates at floor 1.25.
+Permittivity profile (relative, radial): ``eps(r) = max(floor, 1 + contrast_scale * (1 - (r/R)^q))`` for
+``kind = "luneburg"``, q = ``exponent`` (default 2) -- the ideal Luneburg lens is contrast 1, floor 1, q 2
+(``eps = 2 - (r/R)^2``). The paper's lens truncates at floor 1.25.
 """
 
 from __future__ import annotations
@@ -28,7 +28,8 @@ C0_M_S = 299_792_458.0
 class Profile:
     kind: str = "luneburg"
     floor: float = 1.0  # truncation floor of eps (1 = none)
-    contrast_scale: float = 1.0  # eps = 1 + c (1 - (r/R)^2)
+    contrast_scale: float = 1.0  # eps = 1 + c (1 - (r/R)^q)
+    exponent: float = 2.0  # q (2 = Luneburg); left out of the spec hash at 2, so existing hashes hold
 
 
 @dataclass(frozen=True)
@@ -96,8 +97,11 @@ class LensSpec:
         """Target relative permittivity at normalized radius (array, jnp-traceable)."""
         import jax.numpy as jnp
 
-        p = self.profile
-        return jnp.maximum(p.floor, 1.0 + p.contrast_scale * (1.0 - jnp.asarray(r_over_R) ** 2))
+        from wi2sar.optics.params import radial_power
+
+        p, x = self.profile, jnp.asarray(r_over_R)
+        return jnp.maximum(p.floor, 1.0 + p.contrast_scale * (1.0 - (x**2 if p.exponent == 2.0
+                                                                     else radial_power(x, p.exponent))))
 
     def layout_path(self) -> Path | None:
         if not self.layout:
@@ -116,6 +120,8 @@ class LensSpec:
     def to_dict(self) -> dict:
         d = asdict(self)
         d.pop("source")
+        if d["profile"]["exponent"] == 2.0:  # the default: keeps the hashes of specs written before the field
+            d["profile"].pop("exponent")
         return d
 
     def hash(self) -> str:
@@ -194,6 +200,7 @@ def _check_ranges(s: LensSpec, src: str) -> None:
     need(p.kind == "luneburg", "[profile] kind", "'luneburg'")
     need(1.0 <= p.floor <= 2.0, "[profile] floor", "a relative permittivity in [1, 2] (the paper uses 1.25)")
     need(0 < p.contrast_scale <= 2.0, "[profile] contrast_scale", "a number in (0, 2]")
+    need(1.0 <= p.exponent <= 6.0, "[profile] exponent", "a number in [1, 6] (2 = Luneburg)")
     m = s.material
     need(1.0 < m.eps_r <= 20, "[material] eps_r", "a relative permittivity > 1 (PLA: about 2.7)")
     need(1 + p.contrast_scale <= m.eps_r + 1e-9 or p.floor >= m.eps_r, "[material] eps_r",
