@@ -2,6 +2,7 @@
 
 import json
 import math
+import os
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -114,6 +115,8 @@ def test_mission_locates_the_victim_and_only_the_victim(mission):
     assert t["error_m"] < 15.0
     assert abs(t["lat"] - 22.4029) < 0.002 and abs(t["lon"] - 114.2768) < 0.002
     assert res["counters"]["handshake"]["verified"] >= 1
+    if len(os.sched_getaffinity(0)) > 1:  # the simulated mission ran on one CPU and gave the others back
+        assert res["cpu"] in os.sched_getaffinity(0)
 
 
 def test_mission_survives_and_logs_every_fault(mission):

@@ -126,6 +126,25 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
                 radio=None) -> dict:
     """Fly one mission; returns the JSON-able result (see ``wi2sar mission --help``).
 
+    A fully simulated mission (built-in vehicle and radio world) runs pinned to one CPU
+    (:mod:`wi2sar.mission.cpu`; ``cpu`` in the result), its previous affinity restored afterwards."""
+    from wi2sar.mission import cpu
+
+    token = cpu.pin() if vehicle == "sim" and radio is None else None
+    try:
+        result = _run_mission(sc, out_dir, seed, vehicle, speed, progress, tick_s, decide_s, write_pictures,
+                              explore_rate_hz, radio)
+    finally:
+        cpu.unpin(token)
+    result["cpu"] = token[0] if token is not None else None
+    return result
+
+
+def _run_mission(sc: Scenario, out_dir: str | Path, seed: int | None, vehicle: str, speed: float | None,
+                 progress: bool, tick_s: float, decide_s: float, write_pictures: bool, explore_rate_hz: float,
+                 radio) -> dict:
+    """The body of :func:`run_mission`.
+
     ``vehicle``: "sim" = the built-in vehicle, lock-step, homed at the plan's first waypoint; else a MAVLink
     connection (``--vehicle CONN``, e.g. ArduPilot SITL): the scenario is placed around that autopilot's home
     (its centre moved so the home sits at the plan's first waypoint; "placed" in ``mission.jsonl``).

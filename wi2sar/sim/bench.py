@@ -46,6 +46,7 @@ def run(args) -> dict:
         "loop_cpu_seconds": r["loop_cpu_seconds"],
         "x_real_time_cpu": r["speedup_cpu"],
         "load_average_1min": round(os.getloadavg()[0], 2),
+        "cpu": r.get("cpu"),
         "x_real_time_with_startup": round(r["sim_seconds"] / max(r["wall_seconds"], 1e-9), 1),
         "time_share": {k: round(v / max(loop_s, 1e-9), 3) for k, v in loop.items()},
         "time_s": r["time_s"],

@@ -25,6 +25,20 @@ def _one(args: tuple) -> dict:
     return run_mission(sc, Path(out) / f"seed-{seed:04d}", seed=seed, progress=False, write_pictures=pictures)
 
 
+def _init_worker(counter) -> None:
+    """Each worker process its own CPU for its missions (``wi2sar.mission.cpu``: a mission pins to one)."""
+    import os
+
+    from wi2sar.mission.cpu import worker_cpu
+
+    with counter.get_lock():
+        k = counter.value
+        counter.value += 1
+    c = worker_cpu(k)
+    if c is not None:
+        os.environ["WI2SAR_CPU"] = str(c)
+
+
 def run_many(source: str, runs: int, seed0: int, out: str | Path, jobs: int = 1, pictures: bool = False,
              progress: bool = True) -> list[dict]:
     tasks = [(source, seed0 + k, str(out), pictures) for k in range(runs)]
@@ -40,7 +54,10 @@ def run_many(source: str, runs: int, seed0: int, out: str | Path, jobs: int = 1,
             if bar:
                 bar.update(1)
     else:
-        with ProcessPoolExecutor(max_workers=jobs) as ex:
+        import multiprocessing
+
+        with ProcessPoolExecutor(max_workers=jobs, initializer=_init_worker,
+                                 initargs=(multiprocessing.Value("i", 0),)) as ex:
             for r in ex.map(_one, tasks):
                 res.append(r)
                 if bar:
