@@ -15,7 +15,19 @@ def test_shipped_scenarios_load(root, name, n_victims, width):
     assert sc.area.width_m == sc.area.height_m == width
     assert sc.drone.speed_ms == 2.0
     assert sc.resolve(sc.drone.layout).is_file()
-    assert "simulated" not in str(sc.redacted())  # passphrases are redacted from reports
+    (net,) = {n.passphrase for n in sc.networks}  # no passphrase in the file: one stand-in, 8-63 chars
+    assert 8 <= len(net) <= 63 and net not in (root / "design" / "scenarios" / f"{name}.toml").read_text()
+    assert net not in str(sc.redacted())  # passphrases are redacted from reports
+
+
+def test_stand_in_passphrase_is_fixed_by_the_names_and_a_given_one_wins(root):
+    d = _base(root)
+    a, b = parse_scenario(d, "s.toml"), parse_scenario(_base(root), "t.toml")
+    assert a.networks[0].passphrase == b.networks[0].passphrase  # reproducible: the same handshakes every run
+    d["network"][0]["ssid"] = "OtherNet"
+    assert parse_scenario(d, "s.toml").networks[0].passphrase != a.networks[0].passphrase
+    d["network"][0]["passphrase"] = "given-by-the-family"
+    assert parse_scenario(d, "s.toml").networks[0].passphrase == "given-by-the-family"
 
 
 def _base(root):

@@ -6,13 +6,15 @@ anchor. Every key is checked: an unknown key, a wrong type or a value out of ran
 :class:`~wi2sar.errors.UserError` line naming the file, the table and the key.
 
 Tables: ``[scenario]``, ``[area]``, ``[[vegetation]]``, ``[radio]``, ``[drone]``, ``[search]``,
-``[[network]]`` (SSID + passphrase the family gave; simulation only, never logged), ``[[victim]]``,
+``[[network]]`` (SSID + passphrase the family gave; simulation only, never logged; optional: a stand-in is
+derived when it is left out, so the shipped scenarios hold none), ``[[victim]]``,
 ``[[bystander]]``, ``[[fault]]``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -98,7 +100,9 @@ class Search:
 class Network:
     name: str = "home"
     ssid: str = "HomeWiFi"
-    passphrase: str = "correct horse battery"  # simulation only; never printed or logged
+    # simulation only; never printed or logged. Left out (""), a stand-in derived from the scenario and network
+    # names is used (:func:`stand_in_passphrase`), so a shared scenario file holds no passphrase.
+    passphrase: str = ""
 
 
 @dataclass(frozen=True)
@@ -223,6 +227,13 @@ def _build(cls: type, table: Any, where: str) -> Any:
     return cls(**kw)
 
 
+def stand_in_passphrase(scenario_name: str, network: Network) -> str:
+    """The simulated family passphrase of a ``[[network]]`` that names none: 24 characters fixed by the scenario
+    and network names (the handshakes verify as with any passphrase; the mission's outcome does not depend on it)."""
+    digest = hashlib.sha256(f"wi2sar-sim/{scenario_name}/{network.name}/{network.ssid}".encode()).hexdigest()
+    return f"sim-{digest[:20]}"
+
+
 def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
     """Validate a parsed TOML mapping into a Scenario (raises UserError naming the key)."""
     if not isinstance(data, dict):
@@ -238,8 +249,10 @@ def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
         if not isinstance(items, list):
             raise UserError(f"{source}: {k} must be an array of tables [[{k}]]")
         arrays[k] = tuple(_build(c, t, f"{source}: [[{k}]] #{i + 1}") for i, t in enumerate(items))
+    networks = tuple(n if n.passphrase else dataclasses.replace(n, passphrase=stand_in_passphrase(
+        single["scenario"].name, n)) for n in arrays["network"])
     sc = Scenario(meta=single["scenario"], area=single["area"], radio=single["radio"], drone=single["drone"],
-                  search=single["search"], networks=arrays["network"], victims=arrays["victim"],
+                  search=single["search"], networks=networks, victims=arrays["victim"],
                   vegetation=arrays["vegetation"], bystanders=arrays["bystander"], faults=arrays["fault"],
                   source=source)
     _check(sc, source)
