@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from wi2sar.runtime.records import _clean, json_line
+from wi2sar.runtime.records import json_line, jsonable
 
 
 class TelemetryLog:
@@ -32,7 +32,7 @@ class TelemetryLog:
         if self._w is not None:
             self._w.write(json_line(rec))
         if self.keep:
-            self.records.append(_clean(rec))
+            self.records.append(jsonable(rec))
 
     def flush(self) -> None:
         if self._w is not None:

@@ -68,17 +68,18 @@ class PcapngRing:
         self.close()
 
 
-def _clean(v):
+def jsonable(v):
+    """v with NaN/inf floats as None, bytes as text, tuples as lists, keys as str, numpy as Python (for JSON)."""
     if isinstance(v, float):
         return v if math.isfinite(v) else None
     if isinstance(v, (bytes, bytearray)):
         return v.decode(errors="replace").rstrip("\x00")
     if isinstance(v, (list, tuple)):
-        return [_clean(x) for x in v]
+        return [jsonable(x) for x in v]
     if isinstance(v, dict):
-        return {str(k): _clean(x) for k, x in v.items()}
+        return {str(k): jsonable(x) for k, x in v.items()}
     if hasattr(v, "tolist"):
-        return _clean(v.tolist())
+        return jsonable(v.tolist())
     return v
 
 
@@ -88,7 +89,7 @@ def json_line(record: dict) -> bytes:
     try:
         return orjson.dumps(record, option=orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_APPEND_NEWLINE)
     except TypeError:
-        return orjson.dumps(_clean(record), default=str, option=orjson.OPT_APPEND_NEWLINE)
+        return orjson.dumps(jsonable(record), default=str, option=orjson.OPT_APPEND_NEWLINE)
 
 
 class LineWriter:
