@@ -186,3 +186,37 @@ def test_diffusion_lets_a_walking_target_spread():
     s = fusion.summary(st._replace(logp=blurred - np.log(np.exp(np.asarray(blurred)).sum())), jnp.zeros(3) - 1.0)
     var = float(np.asarray(s.cov_ne)[0, 0]) - 2.0**2 / 12.0
     assert var == pytest.approx(9.0 + 16.0, rel=0.05)
+
+
+def test_the_grid_rule_reads_the_largest_eigenvalue_as_lapack_does():
+    """The zoom rule's spread: the closed-form largest eigenvalue of the 2 x 2 covariance against LAPACK's (numpy
+    eigvalsh) on random symmetric positive semi-definite matrices, round and thin ones, and a diagonal one."""
+    rng = np.random.default_rng(3)
+    a = rng.normal(0, 1, (200, 2, 2)) * rng.uniform(0.01, 30.0, (200, 1, 1))
+    c = np.concatenate([a @ np.swapaxes(a, 1, 2), [np.diag([4.0, 4.0]), np.diag([0.0, 9.0])]])
+    ours = np.array([float(fusion._max_eig(jnp.asarray(m))) for m in c])
+    np.testing.assert_allclose(ours, np.linalg.eigvalsh(c)[:, -1], rtol=1e-9, atol=1e-9)
+
+
+def test_the_small_kernel_compile_options_change_speed_not_results(finder):
+    """The fusion step compiled with XLA:CPU's YNNPACK fusions off (wi2sar.doa.xla_options) gives the numbers of
+    the same step compiled with XLA's defaults; an option this XLA does not know is dropped, not an error."""
+    import jax
+
+    from wi2sar.doa.xla_options import supported
+
+    assert supported((("xla_cpu_no_such_option_anywhere", "1"),)) == {}
+    tpl, lay = finder
+    df = DirectionFinder(tpl, lay, noise=flat_noise(3.0))
+    rng = np.random.default_rng(5)
+    pos = np.c_[rng.uniform(-40, 40, 4), rng.uniform(-40, 40, 4), np.full(4, -30.0)]
+    rss, rot = _packets(df, np.array([15.0, -10.0]), pos, rng, 2.0)
+    _, pk = df.estimate_batch(rss, rot)
+    st = fusion.init(pos[0, :2], pos[0], 0.0, 0.0, df.noise.prior_bins_deg, df.noise.prior_logp, 10.0, 49)
+    args = (st, df.table.neigh, pk.ll, jnp.asarray(rot, jnp.float32), jnp.asarray(pos, jnp.float32),
+            jnp.float32(1.0), jnp.ones(4, bool), pk.n_heard)
+    p = df.fusion_params
+    ours = fusion.step(*args, params=p)
+    plain = jax.jit(fusion.step._fun, static_argnames=("params",))(*args, params=p)
+    np.testing.assert_allclose(np.asarray(ours[1]), np.asarray(plain[1]), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(ours[0].logp), np.asarray(plain[0].logp), rtol=1e-5, atol=1e-4)

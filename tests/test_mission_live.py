@@ -267,8 +267,8 @@ def test_recorded_frames_replay_to_the_same_decisions(root, tmp_path):
     da = [json.loads(x) for x in (tmp_path / "a" / "decisions.jsonl").read_text().splitlines()]
     db = [json.loads(x) for x in (tmp_path / "b" / "decisions.jsonl").read_text().splitlines()]
     assert len(da) == len(db) > 5
-    for x, y in zip(da, db, strict=True):  # the same decisions: times went through the nanosecond pcapng clock,
-        _same(x, y)                          # so commands agree to ~1e-11, not bit for bit
+    for x, y in zip(da, db, strict=True):  # the same decisions: the simulated NICs stamp frames in nanoseconds,
+        _same(x, y)                          # as the pcapng holds them, so the replay is fed the same numbers
     for f in files:
         assert (tmp_path / "b" / "nic" / f.name).read_bytes() == f.read_bytes()
 

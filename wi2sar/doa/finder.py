@@ -66,6 +66,7 @@ class DirectionFinder:
         if m.shape != (3, 3) or not np.allclose(m @ m.T, np.eye(3), atol=1e-6):
             raise UserError("mount_rotation: expected a 3 x 3 rotation matrix (lens -> body)")
         self.dtype = dtype or jnp.float32
+        self.np_dtype = np.dtype(self.dtype)  # inputs are converted in numpy: a jnp conversion is a dispatch each
         beam = est.make_beam(template, layout.look_dirs(), self.mount_rotation, self.dtype)
         self.table = est.make_table(beam, self.noise.sigma_for(layout.tags), self.noise.bias_for(layout.tags),
                                     self.noise.prior_bins_deg, self.noise.prior_logp, spacing_deg, self.dtype)
@@ -98,15 +99,13 @@ class DirectionFinder:
         """Packets (B, N) dBm with attitudes (B, 3, 3) body -> NED (default level, north-facing): the estimates and
         the packets' evidence for this finder's fusion (:class:`wi2sar.doa.estimator.Estimate`,
         :class:`~wi2sar.doa.estimator.Packet`)."""
-        import jax.numpy as jnp
-
         y = self._check(rss_dbm).reshape(-1, self.layout.n)
         b = y.shape[0]
         rot = (np.broadcast_to(np.eye(3), (b, 3, 3)) if rotation is None
                else np.asarray(rotation, float).reshape(b, 3, 3))
-        dt = self.dtype
-        return est.estimate_batch(self.table, jnp.asarray(y, dt), jnp.asarray(self._floor(floor_dbm, (b,)), dt),
-                                  jnp.asarray(rot, dt), self.params, self.fusion_params.look_weight)
+        dt = self.np_dtype
+        return est.estimate_batch(self.table, np.asarray(y, dt), np.asarray(self._floor(floor_dbm, (b,)), dt),
+                                  np.asarray(rot, dt), self.params, self.fusion_params.look_weight)
 
     def estimate(self, rss_dbm, rotation=None, floor_dbm=None):
         """(az_deg, el_deg, quality) body frame, numpy arrays of shape (...) for rss_dbm (..., N); rotation
@@ -127,14 +126,11 @@ class DirectionFinder:
 
     def estimate_one(self, rss_dbm, rotation=None, floor_dbm=None) -> np.ndarray:
         """One packet (N,) -> (8,) numpy [u_body (3), u_world (3), quality, n_heard] (one jitted call)."""
-        import jax.numpy as jnp
-
-        dt = self.dtype
+        dt = self.np_dtype
         rot = np.eye(3) if rotation is None else rotation
         f = self.floor_dbm if floor_dbm is None else floor_dbm
-        return np.asarray(est.estimate_one(self.table, jnp.asarray(np.asarray(rss_dbm, float), dt),
-                                           jnp.asarray(-np.inf if f is None else f, dt), jnp.asarray(rot, dt),
-                                           self.params), float)
+        return np.asarray(est.estimate_one(self.table, np.asarray(rss_dbm, dt), dt.type(-np.inf if f is None else f),
+                                           np.asarray(rot, dt), self.params), float)
 
     def track(self, ground_down_m: float = 0.0) -> Track:
         """A new target's causal fusion (ground at ``ground_down_m``, NED down)."""
@@ -152,12 +148,11 @@ class Track:
         self.state: fusion.FusionState | None = None
         self.latest: TrackEstimate | None = None
         self.last_drone_ned: np.ndarray | None = None
+        self._t_s = -math.inf  # the state's last packet time (s), kept here: reading it off the state is a sync
 
     def add_packets(self, pk: est.Packet, rotation, drone_ned, t_s: float) -> TrackEstimate | None:
         """Fuse packets (their evidence ``pk``, leading shape (K,)) heard from drone_ned (K, 3) with attitudes
         rotation (K, 3, 3), the last at t_s; packets with no antenna heard are skipped."""
-        import jax.numpy as jnp
-
         df, p = self.df, self.df.fusion_params
         ll, n_heard = (np.asarray(x) for x in pk)
         rot = np.asarray(rotation, float).reshape(-1, 3, 3)
@@ -165,36 +160,32 @@ class Track:
         keep = n_heard > 0
         if not keep.any():
             return self.latest
-        if self.state is not None and t_s - float(self.state.t_s) > p.max_gap_s:
+        if self.state is not None and t_s - self._t_s > p.max_gap_s:
             self.state = None
         if self.state is None:
             first = int(np.argmax(keep))
             self.state = fusion.init(pos[first, :2], pos[first], self.ground_down_m, t_s, df.noise.prior_bins_deg,
                                      df.noise.prior_logp, p.cell_m, p.size)
         k = len(keep)
-        dt = df.dtype
+        dt = df.np_dtype
         for s in range(0, k, self.PAD[-1]):
-            sl = slice(s, min(s + self.PAD[-1], k))
-            m = sl.stop - sl.start
+            m = min(self.PAD[-1], k - s)
             size = next(b for b in self.PAD if b >= m)
+            args = [ll[s:s + m].astype(dt), rot[s:s + m].astype(dt), pos[s:s + m].astype(dt), keep[s:s + m],
+                    n_heard[s:s + m]]
+            if size > m:  # padded rows: not valid, so they add nothing
+                args = [np.concatenate([a, np.zeros((size - m,) + a.shape[1:], a.dtype)]) for a in args]
+            self.state, packed = fusion.step(self.state, df.table.neigh, args[0], args[1], args[2], dt.type(t_s),
+                                             args[3], args[4], p)
 
-            def pad(x, fill=0.0, size=size, m=m, sl=sl):
-                out = np.full((size,) + x.shape[1:], fill, x.dtype)
-                out[:m] = x[sl]
-                return out
-
-            self.state, packed = fusion.step(self.state, df.table, jnp.asarray(pad(ll), dt), jnp.asarray(pad(rot), dt),
-                                             jnp.asarray(pad(pos), dt), jnp.asarray(t_s, dt),
-                                             jnp.asarray(pad(keep, False)), jnp.asarray(pad(n_heard, 0)), p)
-
+        self._t_s = float(t_s)
         packed = np.asarray(packed, float)  # one transfer per update
         fz = fusion.unpack(packed)
         self.last_drone_ned = pos[keep][-1]
-        u = np.asarray(fz.u_world, float)
-        mean = np.asarray(fz.mean_ne, float)
+        u = fz.u_world
         self.latest = TrackEstimate(float(t_s), u, math.atan2(u[1], u[0]) % (2 * math.pi),
-                                    math.asin(float(np.clip(u[2], -1.0, 1.0))), float(fz.quality), mean,
-                                    np.asarray(fz.cov_ne, float), int(packed[12]))
+                                    math.asin(max(-1.0, min(1.0, float(u[2])))), float(fz.quality), fz.mean_ne,
+                                    fz.cov_ne, int(packed[12]))
         return self.latest
 
     def _floor_sigma(self) -> float:

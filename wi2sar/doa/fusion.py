@@ -17,22 +17,21 @@ packet adds ``beta`` x (its log-likelihood, read on the estimator's grid at the 
 (:func:`regrid`, driven by :func:`next_grid`) so a fixed S keeps both the reach (S x 20 m) and the resolution
 near the end (down to 1.25 m cells).
 
-API in the optax style: ``state = init(...)``, ``state, fused = update(state, table, packets, ...)``; every leaf
+API in the optax style: ``state = init(...)``, ``state, fused = update(state, table.neigh, packets, ...)``; every leaf
 has a fixed shape, so one compile serves every target. Hand-written because no library offers a jit-friendly
 ground-plane Bayes filter with per-packet attitude.
 """
 
 from __future__ import annotations
 
-from functools import partial
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wi2sar.doa.estimator import Table
-from wi2sar.doa.grid import interpolate
+from wi2sar.doa.grid import Neighbours, interpolate
+from wi2sar.doa.xla_options import jit_small_kernels
 
 
 class FusionParams(NamedTuple):
@@ -105,19 +104,26 @@ def cells_ne(state: FusionState) -> jax.Array:
 
 
 def _vectors(state: FusionState, drone_ned: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Unit vectors (S, S, 3) from a drone position (3,) to the cells, and the slant ranges (S, S)."""
+    """Unit vectors (S, S, 3) from a drone position (3,) to the cells, and the slant ranges (S, S). Written as
+    broadcasts: XLA fuses them into one loop (a concatenate or a small matrix product costs more than the cells)."""
     c = cells_ne(state)
-    down = jnp.broadcast_to(state.ground_down_m - drone_ned[2], c.shape[:2])[..., None]
-    v = jnp.concatenate([c - drone_ned[:2], down], axis=-1)
-    d = jnp.linalg.norm(v, axis=-1)
-    return v / jnp.maximum(d, 1e-6)[..., None], d
+    dn, de = c[..., 0] - drone_ned[0], c[..., 1] - drone_ned[1]
+    dd = jnp.broadcast_to(state.ground_down_m - drone_ned[2], dn.shape)
+    d = jnp.sqrt(dn * dn + de * de + dd * dd)
+    inv = 1.0 / jnp.maximum(d, 1e-6)
+    return jnp.stack([dn * inv, de * inv, dd * inv], axis=-1), d
+
+
+def _weighted_sum(p: jax.Array, x: jax.Array) -> jax.Array:
+    """sum_ij p[i, j] x[i, j, :] -> (k,), as a fused reduction (not a matrix product: see :func:`_vectors`)."""
+    return jnp.sum(p[..., None] * x, axis=(0, 1))
 
 
 def _prior_el(el_deg, bins_deg, logp):
     return jnp.interp(el_deg, jnp.asarray(bins_deg, el_deg.dtype), jnp.asarray(logp, el_deg.dtype))
 
 
-@partial(jax.jit, static_argnames=("size",))
+@jit_small_kernels(static_argnames=("size",))
 def init(center_ne, drone_ned, ground_down_m, t_s, prior_bins_deg, prior_logp, cell_m: float = 10.0,
          size: int = 81) -> FusionState:
     """The state before the first packet, seen from ``drone_ned`` (3,): uniform in solid angle times the
@@ -147,20 +153,21 @@ def _blur(logp, sigma_cells):
 
 
 def summary(state: FusionState, drone_ned: jax.Array) -> Fused:
-    """:class:`Fused` of a state seen from ``drone_ned`` (3,)."""
-    p = jnp.exp(state.logp - jax.scipy.special.logsumexp(state.logp))
+    """:class:`Fused` of a state seen from ``drone_ned`` (3,); its logp is normalised (as every state is)."""
+    p = jnp.exp(state.logp)
     v, _ = _vectors(state, drone_ned)
-    mv = jnp.einsum("ij,ijk->k", p, v)
+    mv = _weighted_sum(p, v)
     q = jnp.linalg.norm(mv)
     c = cells_ne(state)
-    mean = jnp.einsum("ij,ijk->k", p, c)
+    mean = _weighted_sum(p, c)
     dc = c - mean
-    cov = jnp.einsum("ij,ijk,ijl->kl", p, dc, dc) + jnp.eye(2, dtype=p.dtype) * state.cell_m ** 2 / 12.0
+    m2 = _weighted_sum(p, jnp.stack([dc[..., 0] ** 2, dc[..., 0] * dc[..., 1], dc[..., 1] ** 2], axis=-1))
+    cov = jnp.stack([m2[:2], m2[1:]]) + jnp.eye(2, dtype=p.dtype) * state.cell_m ** 2 / 12.0
     ring = jnp.ones_like(p).at[1:-1, 1:-1].set(0.0)
     return Fused(mv / jnp.maximum(q, 1e-12), q, mean, cov, jnp.sum(p * ring), jnp.max(p))
 
 
-def _step(state: FusionState, table: Table, ll, rot, drone_ned, t_s, valid, heard, params: FusionParams):
+def _step(state: FusionState, neigh: Neighbours, ll, rot, drone_ned, t_s, valid, heard, params: FusionParams):
     """Add K packets (ll (K, G), rot (K, 3, 3), drone_ned (K, 3), valid (K,), heard (K,) antennas)
     at time t_s."""
     dt = jnp.maximum(t_s - state.t_s, 0.0)
@@ -171,8 +178,8 @@ def _step(state: FusionState, table: Table, ll, rot, drone_ned, t_s, valid, hear
 
     def one(ll_k, rot_k, pos_k, eps_k):
         v, _ = _vectors(state, pos_k)
-        u = v @ rot_k  # body directions of the cells (R^T v)
-        a = params.beta * interpolate(table.neigh, ll_k, u)
+        u = v[..., :1] * rot_k[0] + v[..., 1:2] * rot_k[1] + v[..., 2:] * rot_k[2]  # body directions (R^T v)
+        a = params.beta * interpolate(neigh, ll_k, u)
         if params.outlier > 0 or params.outlier_many > 0:
             a = jnp.log((1.0 - eps_k) * jnp.exp(a - jnp.max(a)) + eps_k)
         return a
@@ -188,15 +195,15 @@ def _step(state: FusionState, table: Table, ll, rot, drone_ned, t_s, valid, hear
     return new, summary(new, drone_ned[last])
 
 
-@partial(jax.jit, static_argnames=("params",))
-def update(state: FusionState, table: Table, ll, rot, drone_ned, t_s, valid, heard,
+@jit_small_kernels(static_argnames=("params",))
+def update(state: FusionState, neigh: Neighbours, ll, rot, drone_ned, t_s, valid, heard,
            params: FusionParams = DEFAULT_FUSION) -> tuple[FusionState, Fused]:
     """One causal step with K packets heard by time t_s (s): ll (K, G) their evidence on the estimator's grid
     (:class:`wi2sar.doa.estimator.Packet`), attitudes rot (K, 3, 3) body -> NED at
     each packet's time, drone positions drone_ned (K, 3) NED m, valid (K,) (padding rows False), heard (K,) the
     antennas each was heard on. Returns the new state and :class:`Fused` seen from the last valid packet's
     position."""
-    return _step(state, table, ll, rot, drone_ned, t_s, valid, heard, params)
+    return _step(state, neigh, ll, rot, drone_ned, t_s, valid, heard, params)
 
 
 def _regrid(state: FusionState, center_ne, cell_m) -> FusionState:
@@ -225,14 +232,20 @@ def _regrid(state: FusionState, center_ne, cell_m) -> FusionState:
                           cell_m=jnp.asarray(cell_m, dt))
 
 
-regrid = jax.jit(_regrid)
+regrid = jit_small_kernels(_regrid)
+
+
+def _max_eig(c: jax.Array) -> jax.Array:
+    """The larger eigenvalue of a symmetric 2 x 2 matrix, in closed form (XLA:CPU's eigvalsh is a LAPACK call)."""
+    half = 0.5 * (c[0, 0] + c[1, 1])
+    return half + jnp.sqrt(jnp.maximum(0.25 * (c[0, 0] - c[1, 1]) ** 2 + c[0, 1] ** 2, 0.0))
 
 
 def _next_grid(state: FusionState, fz: Fused, params: FusionParams):
     """:func:`next_grid` inside jit: (move?, centre (2,), cell ())."""
     cell = state.cell_m
     half = (params.size // 2) * cell
-    spread = jnp.sqrt(jnp.max(jnp.linalg.eigvalsh(fz.cov_ne)))
+    spread = jnp.sqrt(_max_eig(fz.cov_ne))
     off = jnp.linalg.norm(fz.mean_ne - state.center_ne)
     out = (fz.border > 0.01) & (cell < params.max_cell_m)
     zin = ~out & (cell > params.min_cell_m) & (4.0 * spread < 0.25 * half)
@@ -255,12 +268,12 @@ def unpack(out: np.ndarray) -> Fused:
     return Fused(out[0:3], out[3], out[4:6], cov, out[9], out[10])
 
 
-@partial(jax.jit, static_argnames=("params",))
-def step(state: FusionState, table: Table, ll, rot, drone_ned, t_s, valid, heard,
+@jit_small_kernels(static_argnames=("params",))
+def step(state: FusionState, neigh: Neighbours, ll, rot, drone_ned, t_s, valid, heard,
          params: FusionParams = DEFAULT_FUSION) -> tuple[FusionState, jax.Array]:
     """:func:`update`, then the grid moved where :func:`next_grid` would put it (zoom, re-centre), in one call:
     (state, packed summary (13,) -- read it with :func:`unpack`) so the caller makes one transfer per step."""
-    new, fz = _step(state, table, ll, rot, drone_ned, t_s, valid, heard, params)
+    new, fz = _step(state, neigh, ll, rot, drone_ned, t_s, valid, heard, params)
     move, centre, cell = _next_grid(new, fz, params)
     last = drone_ned[jnp.max(jnp.where(valid, jnp.arange(valid.shape[0]), 0))]
 
@@ -298,7 +311,7 @@ def floor_sigma_m(state: FusionState, mean_ne, drone_ned, floor_deg: float) -> f
     return d * np.radians(floor_deg) / max(h / d, 0.25)
 
 
-@jax.jit
+@jit_small_kernels
 def _distances(state: FusionState, mean_ne):
     p = jnp.exp(state.logp - jax.scipy.special.logsumexp(state.logp))
     return jnp.linalg.norm(cells_ne(state) - mean_ne, axis=-1).ravel(), p.ravel()

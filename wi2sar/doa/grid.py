@@ -115,8 +115,8 @@ def neighbour_table(dirs: np.ndarray, step_deg: float = 2.0, min_el_deg: float =
 
 def interpolate(tab: Neighbours, values: jax.Array, u: jax.Array) -> jax.Array:
     """``values`` (G,) on the table's grid, read at unit vectors u (..., 3) -> (...,) (nearest raster node)."""
-    az = jnp.arctan2(-u[..., 1], u[..., 0])
-    el = jnp.arcsin(jnp.clip(u[..., 2], -1.0, 1.0))
+    az = atan2(-u[..., 1], u[..., 0])
+    el = asin(jnp.clip(u[..., 2], -1.0, 1.0))
     n_el, n_az = tab.idx.shape[:2]
     i_el = jnp.clip(jnp.round((el - tab.el0_rad) / tab.step_rad), 0, n_el - 1).astype(jnp.int32)
     i_az = (jnp.round(jnp.mod(az, 2 * jnp.pi) / tab.step_rad).astype(jnp.int32)) % n_az

@@ -232,7 +232,7 @@ class RadioWorld:
                 continue
             if data is None:
                 data = mpdu() if callable(mpdu) else mpdu
-            t = t_s + toff[o + j]
+            t = round((t_s + toff[o + j]) * 1e9) / 1e9  # a NIC's clock: nanoseconds (what OUT/nic/*.pcapng holds)
             head, pre, n = self._rt[j]
             self.counters["captured"] += 1
             self.out.append(Capture(nic, t, head + pre.pack(int(t * 1e6), 0x10, self.freq_mhz, self._chan_flags)
@@ -277,7 +277,7 @@ class RadioWorld:
 
     def _emit(self, nic: str, t_s: float, data: bytes) -> None:
         self.counters["captured"] += 1
-        self.out.append(Capture(nic, t_s, data))
+        self.out.append(Capture(nic, round(t_s * 1e9) / 1e9, data))
 
     def _beacons(self, t0: float, t1: float) -> None:
         """Each NIC's monitor sees its own AP's beacons every 102.4 ms (echoes, no signal): NIC heartbeat."""
