@@ -168,3 +168,27 @@ def test_world_lens_error_is_the_chamber_scatter_and_spreads_like_the_flights(ro
     for s in spreads:
         assert 3.0 < s["real_db"] < 4.5
         assert abs(s["simulated_db"] - s["real_db"]) < 0.4, s
+
+
+def test_lens_error_field_has_the_exponential_kernel_it_draws_from():
+    """sim.lens.error_field (random Fourier features of exp(-chord / corr)) against the kernel in closed form: the
+    field's variance is std_db^2 and its correlation at chord distances 0.1-1.0 rad follows exp(-chord / corr),
+    pooled over 60 independent fields (antennas); and it is one draw per seed."""
+    from wi2sar.frames import dir_from_azel
+    from wi2sar.sim.lens import error_field
+
+    rng = np.random.default_rng(2)
+    u = dir_from_azel(rng.uniform(0, 2 * np.pi, 1500), np.arcsin(rng.uniform(-1, 1, 1500)))
+    corr_deg, std = 25.0, 3.0
+    f = error_field(u, 60, std, corr_deg, seed=4, features=2048)  # (1500, 60)
+    assert f.shape == (1500, 60)
+    assert np.std(f) == pytest.approx(std, rel=0.1)
+    chord = np.linalg.norm(u[:, None] - u[None], axis=-1)
+    iu = np.triu_indices(len(u), 1)
+    d, prod = chord[iu], (f @ f.T)[iu] / (f.shape[1] * std**2)
+    for lo, hi in [(0.08, 0.12), (0.2, 0.25), (0.4, 0.45), (0.9, 1.0)]:
+        m = (d > lo) & (d <= hi)
+        assert np.mean(prod[m]) == pytest.approx(np.exp(-np.mean(d[m]) / np.radians(corr_deg)), abs=0.08)
+    np.testing.assert_array_equal(error_field(u[:5], 3, std, corr_deg, seed=4), error_field(u[:5], 3, std, corr_deg,
+                                                                                              seed=4))
+    assert not np.allclose(error_field(u[:5], 3, std, corr_deg, seed=4), error_field(u[:5], 3, std, corr_deg, seed=5))

@@ -122,13 +122,14 @@ def make_beam(template, look_dirs_lens: np.ndarray, mount_rotation: np.ndarray |
     frame: the lens frame is turned into the body frame by ``mount_rotation`` (3, 3) lens -> body (default
     identity)."""
     rot = np.eye(3) if mount_rotation is None else np.asarray(mount_rotation, float)
-    frames_lens = np.asarray(antenna_frames(jnp.asarray(np.asarray(look_dirs_lens, float))))
+    # one jitted program each (eager jnp would compile one small program per operation at every startup)
+    frames_lens = np.asarray(jax.jit(antenna_frames)(np.asarray(look_dirs_lens, float)))
     frames = np.einsum("nij,kj->nik", frames_lens, rot)  # each frame row rotated into the body frame
     ta = template_arrays(template) if not isinstance(template, TemplateArrays) else template
     ta = TemplateArrays(jnp.asarray(ta.gain_db, dtype), jnp.asarray(ta.dtheta_rad, dtype))
     if ta.axisymmetric:
         z = np.linspace(-1.0, 1.0, KZ + 1)
-        v = np.asarray(interp(ta, jnp.asarray(np.arccos(z), dtype), jnp.zeros(z.size, dtype)), float)
+        v = np.asarray(jax.jit(interp)(ta, np.arccos(z).astype(dtype), np.zeros(z.size, dtype)), float)
         zg = np.concatenate([[2 * v[0] - v[1]], v, [2 * v[-1] - v[-2], 3 * v[-1] - 2 * v[-2]]])
         p0, p1, p2, p3 = zg[:-3], zg[1:-2], zg[2:-1], zg[3:]
         zc = np.stack([p1, 0.5 * (p2 - p0), 0.5 * (2 * p0 - 5 * p1 + 4 * p2 - p3), 0.5 * (3 * (p1 - p2) + p3 - p0)],

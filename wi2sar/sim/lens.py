@@ -67,9 +67,16 @@ def error_field(dirs_lens: np.ndarray, n_antennas: int, std_db: float, corr_deg:
     z = rng.normal(size=(n_antennas, features, 3))
     k = z / (length * np.abs(rng.normal(size=(n_antennas, features, 1))))  # multivariate Cauchy / length
     phase = rng.uniform(0.0, 2 * np.pi, (n_antennas, features))
-    u = np.asarray(dirs_lens, float)
-    arg = np.einsum("...d,nfd->...nf", u, k) + phase
-    return std_db * np.sqrt(2.0 / features) * np.sum(np.cos(arg), axis=-1)
+    flat = np.asarray(dirs_lens, float).reshape(-1, 3)
+    kk, ph = k.reshape(-1, 3).T, phase.reshape(-1)
+    out = np.empty((flat.shape[0], n_antennas))
+    for s in range(0, flat.shape[0], 128):  # (128, N x features) at a time: in cache, no 1 GB intermediate
+        arg = flat[s:s + 128] @ kk
+        arg += ph
+        # the cosine in float32 (SIMD: 10x faster than float64; 4e-4 dB off the float64 field, whose std is ~3 dB)
+        c = np.cos(arg.astype(np.float32))
+        out[s:s + 128] = c.reshape(-1, n_antennas, features).sum(axis=-1, dtype=np.float64)
+    return (std_db * np.sqrt(2.0 / features) * out).reshape(np.shape(dirs_lens)[:-1] + (n_antennas,))
 
 
 __all__ = ["chamber_scatter", "error_field"]
