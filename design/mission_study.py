@@ -318,26 +318,35 @@ def markdown(rep: dict) -> str:
     out += [f"Pooled over the forest trial and the guided large area, the truth lies inside the reported radius90 for "
             f"{c[0]} of {c[1]} located "
             f"targets ({c[2]:.0%}).", ""]
+    fl = rep.get("large_area_guided_far") or {}
+    far = (f"{len(fl['over_100_m'])} of the {fl['located']} located phones "
+           f"({', '.join(f'{e:.0f}' for e in fl['over_100_m'])} m)" if fl else "a phone")
     out += ["## Known gaps (measured here, not fixed)", "",
             "- A phone heard only from far away and low (depression under ~15 deg, e.g. 250-330 m off at 30 m) gives "
             "packets with little direction information and a systematic error: the array's looks are all >= 30 deg "
             "below the horizon and the lens's back lobe is only 12 dB down, so even without noise a direction 5 deg "
             "down and one ~130 deg away differ by ~0.5 nats (the measured template). With the whole look prior in "
             "every packet the fused position was drawn toward the boresights and the guided drone chased a position "
-            "that moved with it; the fusion now keeps half of it (`look_weight`, above), yet about one phone in 20 "
-            "is still reported 200-320 m off with a radius of a few metres (the guided large area's p90 and most of "
-            "its uncovered radii). What is left: the estimator profiles out the received level, so a faint packet "
+            "that moved with it; the fusion now keeps half of it (`look_weight`, above), yet "
+            f"{far} is still reported more than 100 m off with a radius of a few metres (the guided large area's p90 "
+            "and most of its uncovered radii). What is left: the estimator profiles out the received level, so a "
+            "faint packet "
             "heard on 1-3 antennas from 300 m fits a steep direction to a nearby cell as well as the true shallow "
             "one, and a phone 5-8 deg down is often heard strongest through the back lobe of the antenna looking "
             "the other way, so the estimate points opposite (the SITL two-phone flight; gating such packets out of "
-            "the fusion or out of the look prior did not fix it, offline on the logged snapshots). The next step "
-            "is a range term in the fusion: the level each cell's slant range predicts, with the phone's unknown "
-            "transmit power common to its packets (so the level's trend along the track counts) and a path loss "
-            "fitted on the flights, so that a faint phone cannot sit under the drone nor behind it.",
+            "the fusion or out of the look prior did not fix it, offline on the logged snapshots). A range term in "
+            "the fusion was tried and not kept: each cell's z = the packet's profiled level read at the cell's "
+            "direction + 10 n log10(slant range), the phone's transmit level integrated out (flat prior), scale "
+            "sigma; n = 1.0 and sigma = 2.6 dB from the flights (within-target spread of z at the truth, fig12b + "
+            "fig12c). On the training seeds 105..109 (25 phones) it removed the three mislocations over 100 m (one "
+            "phone 58 m off remained), but the guided drone then chased phones until the mission's time ran out: 7 "
+            "not located against 2 (sigma 6 dB: 4 not located and 3 still over 100 m off); on the real flights it "
+            "moved the fused p80 from 13.8 to 15.0 deg. A likely cause, not verified: the world's lens errors "
+            "(correlated over ~25 deg) drift a cell's read level along the track by as much as its range does.",
             "- The simulated world's tail is worse than the flights': simulated copies of the flight rows are "
             "ambiguous far more often (table below) although their median PR and residual spread match. The mission "
             "figures above are pessimistic in that sense.",
-            "- Speed: see `wi2sar bench mission` (about 26x real time with startup for the 15-min large area; the "
+            "- Speed: see `wi2sar bench mission` (about 50x real time with startup for the 15-min large area; the "
             "target is 100x).", ""]
     fid = rep.get("fidelity")
     if fid:
@@ -368,6 +377,8 @@ def cmd_report(args) -> None:
            "large_area_unseen": large_outcomes(large) if large else None,
            "large_area_guided_unseen": large_outcomes(guided) if guided else None, "choose": choose,
            "choose_look": choose_look, "fidelity": fid}
+    gl = [t["error_m"] for r in (guided or []) for t in r["targets"] if t["victim"] and t["located_s"] is not None]
+    rep["large_area_guided_far"] = {"located": len(gl), "over_100_m": sorted(round(e, 1) for e in gl if e > 100.0)}
     cov = [a + b for a, b in zip(_coverage(forest), _coverage(guided), strict=True)]
     rep["radius90_coverage_pooled"] = [cov[0], cov[1], round(cov[0] / max(cov[1], 1), 3)]
     (ROOT / "design" / "mission_study.json").write_text(json.dumps(rep, indent=1) + "\n")

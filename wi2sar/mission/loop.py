@@ -88,20 +88,21 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
     onboard ``[limits]`` (:class:`wi2sar.runtime.onboard.Limits`), honoured and set on the autopilot."""
     from wi2sar.mission import cpu
 
-    token = cpu.pin() if vehicle == "sim" and radio is None else None
+    pinned: dict = {}  # set by _run_mission once the world is built (its tables use every CPU), undone here
     try:
         result = _run_mission(sc, out_dir, seed, vehicle, speed, progress, tick_s, decide_s, write_pictures,
-                              explore_rate_hz, radio, limits, settings)
+                              explore_rate_hz, radio, limits, settings, pinned)
     finally:
-        cpu.unpin(token)
+        cpu.unpin(pinned.get("token"))
+    token = pinned.get("token")
     result["cpu"] = token[0] if token is not None else None
     return result
 
 
 def _run_mission(sc: Scenario, out_dir: str | Path, seed: int | None, vehicle: str, speed: float | None,
                  progress: bool, tick_s: float, decide_s: float, write_pictures: bool, explore_rate_hz: float,
-                 radio, limits=None, settings=None) -> dict:
-    """The body of :func:`run_mission`.
+                 radio, limits=None, settings=None, pinned: dict | None = None) -> dict:
+    """The body of :func:`run_mission` (``pinned``: where the CPU pin's token goes, for run_mission to undo).
 
     ``vehicle``: "sim" = the built-in vehicle, lock-step, homed at the plan's first waypoint; else a MAVLink
     connection (``--vehicle CONN``, e.g. ArduPilot SITL): the scenario is placed around that autopilot's home
@@ -147,6 +148,10 @@ def _run_mission(sc: Scenario, out_dir: str | Path, seed: int | None, vehicle: s
     # a real flight (live radios or an external autopilot) writes every line at once; the simulated one, at 100x
     # real time, gathers them for a quarter of a wall second (flushed on every exit path below)
     simulated = radio is None and vehicle == "sim"
+    if simulated and pinned is not None:
+        from wi2sar.mission import cpu
+
+        pinned["token"] = cpu.pin()  # the lock-step loop on one CPU (wi2sar.mission.cpu), from here on
     rec = Recorder(out_dir, source, 0.25 if simulated else 0.0, settings.ring_max_bytes, settings.ring_max_files)
     pipeline = FramePipeline({n.ssid.encode(): wpa.pmk(n.passphrase, n.ssid) for n in sc.networks},
                              nicmap.from_layout(layout, macs=dict(source.bssids)), layout, settings.aggregate_timeout_s)
