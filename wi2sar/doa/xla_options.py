@@ -1,11 +1,12 @@
 """XLA:CPU compile options for jitted calls made of many small kernels (the fusion step's 49 x 49 cells).
 
 Recent XLA:CPU hands reductions and small products to YNNPACK fusions; on a 2,401-cell step each is a library call
-that costs more than its arithmetic. ``wi2sar bench estimator`` measured the fusion step at p50 0.24-0.31 ms with
-them off against 0.48-0.50 ms on (the batched estimator, whose products are large, is faster with them on: 55k
-against 35k snapshots/s, so it keeps the default). The option is set per function (``jax.jit(compiler_options=)``)
-and only where the installed XLA knows it; the check compiles a one-line program on the first call, not at import
-(a JAX backend created at import would ignore :func:`wi2sar.doa.finder.low_latency_dispatch`).
+that costs more than its arithmetic. Measured on a 2-core VM (one fusion step, one packet, 3,000 calls, two runs
+each): p50 0.23-0.31 ms with them off against 0.48-0.50 ms on. The batched estimator, whose products are large,
+keeps XLA's default (an 8,192-packet batch, two runs each: 55k and 41k snapshots/s on against 35k and 28k off). The
+option is set per function (``jax.jit(compiler_options=)``) and only where the installed XLA knows it; the check
+compiles a one-line program on the first call, not at import (a JAX backend created at import would ignore
+:func:`wi2sar.doa.finder.low_latency_dispatch`).
 """
 
 from __future__ import annotations
