@@ -23,6 +23,7 @@ import sys
 import time
 from collections import defaultdict
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -83,54 +84,66 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
                 radio=None, limits=None, settings=None) -> dict:
     """Fly one mission; returns the JSON-able result (see ``wi2sar mission --help``).
 
-    A fully simulated mission (built-in vehicle and radio world) runs pinned to one CPU
-    (:mod:`wi2sar.mission.cpu`; ``cpu`` in the result), its previous affinity restored afterwards. ``limits``: the
-    onboard ``[limits]`` (:class:`wi2sar.runtime.onboard.Limits`), honoured and set on the autopilot."""
-    from wi2sar.mission import cpu
-
-    pinned: dict = {}  # set by _run_mission once the world is built (its tables use every CPU), undone here
-    try:
-        result = _run_mission(sc, out_dir, seed, vehicle, speed, progress, tick_s, decide_s, write_pictures,
-                              explore_rate_hz, radio, limits, settings, pinned)
-    finally:
-        cpu.unpin(pinned.get("token"))
-    token = pinned.get("token")
-    result["cpu"] = token[0] if token is not None else None
-    return result
-
-
-def _run_mission(sc: Scenario, out_dir: str | Path, seed: int | None, vehicle: str, speed: float | None,
-                 progress: bool, tick_s: float, decide_s: float, write_pictures: bool, explore_rate_hz: float,
-                 radio, limits=None, settings=None, pinned: dict | None = None) -> dict:
-    """The body of :func:`run_mission` (``pinned``: where the CPU pin's token goes, for run_mission to undo).
-
-    ``vehicle``: "sim" = the built-in vehicle, lock-step, homed at the plan's first waypoint; else a MAVLink
-    connection (``--vehicle CONN``, e.g. ArduPilot SITL): the scenario is placed around that autopilot's home
-    (its centre moved so the home sits at the plan's first waypoint; "placed" in ``mission.jsonl``).
-
+    The parts are built first (:func:`_build`), then flown (:func:`_fly`). A fully simulated mission (built-in
+    vehicle and radio world) flies pinned to one CPU (:mod:`wi2sar.mission.cpu`; ``cpu`` in the result), after its
+    world's tables and the jitted programs were built on all of them; the previous affinity is restored afterwards.
+    ``limits``: the onboard ``[limits]`` (:class:`wi2sar.runtime.onboard.Limits`), honoured and set on the
+    autopilot. ``vehicle``: "sim" = the built-in vehicle, lock-step, homed at the plan's first waypoint; else a
+    MAVLink connection (``--vehicle CONN``, e.g. ArduPilot SITL): the scenario is placed around that autopilot's
+    home (its centre moved so the home sits at the plan's first waypoint; "placed" in ``mission.jsonl``).
     ``radio``: None = the simulated ``RadioWorld``; else a source with its interface (:mod:`wi2sar.mission.sources`:
     live monitor capture + hostapd, or recorded per-NIC pcapng) -- everything after the frame bytes is the same.
     ``settings``: :class:`wi2sar.runtime.onboard.RuntimeSettings` (aggregation timeout, ring sizes; default: the
     source's, else the defaults)."""
+    from wi2sar.mission import cpu
+
+    parts = _build(sc, out_dir, seed, vehicle, tick_s, decide_s, radio, settings)
+    token = cpu.pin() if vehicle == "sim" and radio is None else None
+    try:
+        result = _fly(parts, vehicle, speed, progress, tick_s, decide_s, write_pictures, explore_rate_hz, limits)
+    finally:
+        cpu.unpin(token)
+    result["cpu"] = token[0] if token is not None else None
+    return result
+
+
+class _Parts(NamedTuple):
+    """A mission's parts, built before anything flies (:func:`_build`): the scenario, the radio source, recorder,
+    frame pipeline and estimation, the survey plan; ``wall0`` / ``timer`` time the startup."""
+
+    sc: Scenario
+    seed: int
+    wall0: float
+    timer: _Timer
+    beam_desc: str
+    source: object
+    rec: object
+    pipeline: object
+    estimation: object
+    spacing: float
+    splan: object
+    items: list
+    plan: np.ndarray
+    ground_down_m: float
+
+
+def _build(sc: Scenario, out_dir: str | Path, seed: int | None, vehicle: str, tick_s: float, decide_s: float, radio,
+           settings) -> _Parts:
+    """The parts of a mission (see :func:`run_mission`), the jitted estimator and fusion compiled."""
     import jax  # noqa: F401 -- import before timing (first import is slow)
 
     enable_compile_cache()
 
     from wi2sar.array import load_layout
     from wi2sar.doa import DirectionFinder
-    from wi2sar.flight.link import LinkError
-    from wi2sar.mission.estimation import Estimation, PoseHistory, load_beam
-    from wi2sar.mission.guide import MissionGuide, guidance_params, survey
+    from wi2sar.mission.estimation import Estimation, load_beam
+    from wi2sar.mission.guide import guidance_params, survey
     from wi2sar.mission.pipeline import FramePipeline
     from wi2sar.mission.recorder import Recorder
-    from wi2sar.mission.score import RangeWatch, score
-    from wi2sar.mission.targets import Track
-    from wi2sar.mission.vehicles import MavVehicle, placed_center, placed_scenario, sim_vehicle_params
     from wi2sar.runtime import nicmap, wpa
-    from wi2sar.runtime.frame import mac_str
     from wi2sar.runtime.onboard import RuntimeSettings
     from wi2sar.sim.channel import working_range_m
-    from wi2sar.sim.world import Pose, RadioWorld
+    from wi2sar.sim.world import RadioWorld
 
     seed = sc.meta.seed if seed is None else int(seed)
     wall0 = time.perf_counter()
@@ -148,10 +161,6 @@ def _run_mission(sc: Scenario, out_dir: str | Path, seed: int | None, vehicle: s
     # a real flight (live radios or an external autopilot) writes every line at once; the simulated one, at 100x
     # real time, gathers them for a quarter of a wall second (flushed on every exit path below)
     simulated = radio is None and vehicle == "sim"
-    if simulated and pinned is not None:
-        from wi2sar.mission import cpu
-
-        pinned["token"] = cpu.pin()  # the lock-step loop on one CPU (wi2sar.mission.cpu), from here on
     rec = Recorder(out_dir, source, 0.25 if simulated else 0.0, settings.ring_max_bytes, settings.ring_max_files)
     pipeline = FramePipeline({n.ssid.encode(): wpa.pmk(n.passphrase, n.ssid) for n in sc.networks},
                              nicmap.from_layout(layout, macs=dict(source.bssids)), layout, settings.aggregate_timeout_s)
@@ -174,6 +183,26 @@ def _run_mission(sc: Scenario, out_dir: str | Path, seed: int | None, vehicle: s
     # compile the jitted estimator (each padded batch size) and the fusion before connecting: an external autopilot's
     # link is not left unread (and the vehicle not hovering unattended) while XLA compiles
     estimation.warm_up()
+    return _Parts(sc, seed, wall0, timer, beam_desc, source, rec, pipeline, estimation, spacing, splan, items, plan,
+                  ground_down_m)
+
+
+def _fly(parts: _Parts, vehicle: str, speed: float | None, progress: bool, tick_s: float, decide_s: float,
+         write_pictures: bool, explore_rate_hz: float, limits) -> dict:
+    """Connect the vehicle, take off and fly the survey; the loop (radio, frames, estimation, decisions, vehicle)
+    until the mission ends; then the vehicle home, the score and the outputs."""
+    from wi2sar.flight.link import LinkError
+    from wi2sar.mission.estimation import PoseHistory
+    from wi2sar.mission.guide import MissionGuide, survey
+    from wi2sar.mission.score import RangeWatch, score
+    from wi2sar.mission.targets import Track
+    from wi2sar.mission.vehicles import MavVehicle, placed_center, placed_scenario, sim_vehicle_params
+    from wi2sar.runtime.frame import mac_str
+    from wi2sar.sim.channel import working_range_m
+    from wi2sar.sim.world import Pose
+
+    sc, seed, wall0, timer, beam_desc, source, rec, pipeline, estimation, spacing, splan, items, plan, \
+        ground_down_m = parts
     home_ne = (float(plan[0][0]), float(plan[0][1]))
     try:
         veh = MavVehicle(sc.area.center_lat_deg, sc.area.center_lon_deg, home_ne,
