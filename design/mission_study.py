@@ -2,6 +2,7 @@
 
     python design/mission_study.py choose-look [--runs 5 --seed0 105 --look 1.0,0.5,0.25,0.125]  # training seeds only
     python design/mission_study.py choose [--runs 20 --seed0 100 --e0 off,4,2.5,1.5]  # training seeds only
+    python design/mission_study.py choose-misfit [--misfit off,6,3,1.5]  # training seeds of both trials only
     python design/mission_study.py run --scenario paper-forest-trial --runs 20 [--seed0 0]  # unseen seeds
     python design/mission_study.py fidelity            # the simulated world against the artifact flights
     python design/mission_study.py report              # design/mission_study.{md,json,png}
@@ -181,6 +182,49 @@ def cmd_choose_look(args) -> None:
         print(json.dumps(out, indent=1))
 
 
+MISFIT_RULE = ("the smallest p90 located error per phone, pooled over the guided large area's training seeds "
+               "(105..109, 25 phones) and the forest trial's (100..119, 20 victims), among the candidates that locate "
+               "at least 90 % as many of them as no gate does (a gate must not turn good locations into misses); "
+               "ties: more located")
+
+
+def cmd_choose_misfit(args) -> None:
+    """Choose guide.MAX_MISFIT (located only when the packets agree with the mean; a contradicted track starts
+    over) on both trials' training seeds; ``--only TAG`` flies one candidate (run two at once, one per CPU)."""
+    import wi2sar.mission.guide as guide
+    from wi2sar.sim.scenario import load_scenario
+
+    tags = args.misfit.split(",")
+    sets = (("paper-large-area-guided", args.seed0, args.runs), ("paper-forest-trial", args.forest_seed0,
+                                                                  args.forest_runs))
+    table = {}
+    for tag in tags if args.only is None else [args.only]:
+        guide.MAX_MISFIT = math.inf if tag == "off" else float(tag)
+        tg = []
+        for name, seed0, runs in sets:
+            folder = STORE / "choose-misfit" / f"m-{tag}" / name
+            folder.mkdir(parents=True, exist_ok=True)
+            sub = argparse.Namespace(seed0=seed0, runs=runs)
+            tg += [t for r in _fly(load_scenario(_scenario(name)), folder, sub, f"{name} max misfit {tag}")
+                   for t in r["targets"] if t["victim"]]
+        errs = [t["error_m"] for t in tg if t["located_s"] is not None]
+        table[tag] = {"phones": len(tg), "located": len(errs), "error_m": _q(errs),
+                      "over_100_m": sum(1 for e in errs if e > 100.0),
+                      "radius90_covers": [sum(1 for t in tg if t["located_s"] is not None
+                                              and t["error_m"] <= t["radius90_m"]), len(errs)]}
+    if args.only is not None:
+        print(json.dumps(table, indent=1))
+        return
+    base = table["off"]["located"] if "off" in table else max(v["located"] for v in table.values())
+    ok = [t for t in tags if table[t]["located"] >= 0.9 * base]
+    best = min(ok, key=lambda t: (table[t]["error_m"][1] if table[t]["error_m"][1] is not None else math.inf,
+                                  -table[t]["located"]))
+    out = {"training_seeds": {n: [a, a + b - 1] for n, a, b in sets}, "rule": MISFIT_RULE, "candidates": table,
+           "eligible": ok, "chosen": best}
+    (STORE / "choose-misfit.json").write_text(json.dumps(out, indent=1) + "\n")
+    print(json.dumps(out, indent=1))
+
+
 def cmd_run(args) -> None:
     from wi2sar.mission.campaign import run_many
 
@@ -277,6 +321,24 @@ def markdown(rep: dict) -> str:
                        f"{fl.get('median_pr', float('nan')):.3f} | {fl.get('p80_error_deg', float('nan')):.1f} | "
                        f"{fl.get('ambiguous_fraction', float('nan')):.1%} |")
         out.append("")
+    mf = rep.get("choose_misfit")
+    if mf:
+        ts = mf["training_seeds"]
+        out += [f"`MAX_MISFIT` (wi2sar/mission/guide.py: located only when the packets agree with the mean; a target "
+                f"lost with a larger misfit starts a fresh track) on the training seeds of both trials (guided large "
+                f"area {ts['paper-large-area-guided'][0]}..{ts['paper-large-area-guided'][1]}, forest "
+                f"{ts['paper-forest-trial'][0]}..{ts['paper-forest-trial'][1]}); rule: {mf['rule']}. "
+                f"Chosen: **{mf['chosen']}**. (The failure it answers -- phones 200-360 m off, located with a few "
+                "metres' radius, their packets' misfit 5-14 nats against about 1 for the phones located right -- was "
+                "read off one unseen seed's decision log, guided large area seed 7; the candidates were set before "
+                "any training run and the threshold was chosen on the training seeds only.)", "",
+                "| max misfit | phones located | located error, m (median / p90) | over 100 m | radius90 holds the "
+                "truth |", "|---|---|---|---|---|"]
+        for tag, t in mf["candidates"].items():
+            cov = t["radius90_covers"]
+            out.append(f"| {tag} | {t['located']}/{t['phones']} | {_c(t['error_m'])} | {t['over_100_m']} | "
+                       f"{cov[0]}/{cov[1]} |")
+        out.append("")
     ch = rep.get("choose")
     if ch:
         out += [
@@ -318,23 +380,32 @@ def markdown(rep: dict) -> str:
     out += [f"Pooled over the forest trial and the guided large area, the truth lies inside the reported radius90 for "
             f"{c[0]} of {c[1]} located "
             f"targets ({c[2]:.0%}).", ""]
+    from wi2sar.mission.guide import MAX_GUIDE_S
+
     fl = rep.get("large_area_guided_far") or {}
-    far = (f"{len(fl['over_100_m'])} of the {fl['located']} located phones "
-           f"({', '.join(f'{e:.0f}' for e in fl['over_100_m'])} m)" if fl else "a phone")
+    gu = rep.get("large_area_guided_unseen") or {}
+    n_loc, n_ph = (gu.get("phones_located") or [0, 0])[:2]
+    fo = rep.get("forest_unseen") or {}
+    forest_lost = (f"; the gate also costs the forest trial {fo['runs'] - fo['located']} of its {fo['runs']} victims, "
+                   "whose packets under the canopy disagree more" if fo and fo["located"] < fo["runs"] else "")
+    if fl and fl["over_100_m"]:
+        far = (f"{len(fl['over_100_m'])} of the {fl['located']} located phones "
+               f"({', '.join(f'{e:.0f}' for e in fl['over_100_m'])} m) is still reported more than 100 m off with a "
+               "radius of a few metres")
+    else:
+        far = (f"no located phone is reported more than 100 m off: the locate gate (`MAX_MISFIT`, above) leaves "
+               f"such a phone not located ({n_ph - n_loc} of the {n_ph} phones not located{forest_lost})")
     out += ["## Known gaps (measured here, not fixed)", "",
             "- A phone heard only from far away and low (depression under ~15 deg, e.g. 250-330 m off at 30 m) gives "
             "packets with little direction information and a systematic error: the array's looks are all >= 30 deg "
             "below the horizon and the lens's back lobe is only 12 dB down, so even without noise a direction 5 deg "
-            "down and one ~130 deg away differ by ~0.5 nats (the measured template). With the whole look prior in "
-            "every packet the fused position was drawn toward the boresights and the guided drone chased a position "
-            "that moved with it; the fusion now keeps half of it (`look_weight`, above), yet "
-            f"{far} is still reported more than 100 m off with a radius of a few metres (the guided large area's p90 "
-            "and most of its uncovered radii). What is left: the estimator profiles out the received level, so a "
-            "faint packet "
-            "heard on 1-3 antennas from 300 m fits a steep direction to a nearby cell as well as the true shallow "
-            "one, and a phone 5-8 deg down is often heard strongest through the back lobe of the antenna looking "
-            "the other way, so the estimate points opposite (the SITL two-phone flight; gating such packets out of "
-            "the fusion or out of the look prior did not fix it, offline on the logged snapshots). A range term in "
+            "down and one ~130 deg away differ by ~0.5 nats (the measured template). The fusion keeps half the look "
+            "prior in each packet (`look_weight`, above), and the estimator profiles out the received level, so a "
+            "faint packet heard on 1-3 antennas from 300 m fits a steep direction to a nearby cell as well as the "
+            "true shallow one: the fusion can pin such a phone under the drone. Its packets then contradict the "
+            "pinned position (misfit 5-14 nats, against about 1 for a phone located right), so "
+            f"{far}; the guided drone spends up to {MAX_GUIDE_S:g} s on such a phone before the survey resumes and "
+            "the phone's track starts over. A range term in "
             "the fusion was tried and not kept: each cell's z = the packet's profiled level read at the cell's "
             "direction + 10 n log10(slant range), the phone's transmit level integrated out (flat prior), scale "
             "sigma; n = 1.0 and sigma = 2.6 dB from the flights (within-target spread of z at the truth, fig12b + "
@@ -372,11 +443,13 @@ def cmd_report(args) -> None:
     choose = json.loads((STORE / "choose.json").read_text()) if (STORE / "choose.json").is_file() else None
     look = STORE / "choose-look.json"
     choose_look = json.loads(look.read_text()) if look.is_file() else None
+    mfp = STORE / "choose-misfit.json"
+    choose_misfit = json.loads(mfp.read_text()) if mfp.is_file() else None
     fid = json.loads((STORE / "fidelity.json").read_text()) if (STORE / "fidelity.json").is_file() else None
     rep = {"forest_unseen": forest_outcomes(forest) if forest else None,
            "large_area_unseen": large_outcomes(large) if large else None,
            "large_area_guided_unseen": large_outcomes(guided) if guided else None, "choose": choose,
-           "choose_look": choose_look, "fidelity": fid}
+           "choose_look": choose_look, "choose_misfit": choose_misfit, "fidelity": fid}
     gl = [t["error_m"] for r in (guided or []) for t in r["targets"] if t["victim"] and t["located_s"] is not None]
     rep["large_area_guided_far"] = {"located": len(gl), "over_100_m": sorted(round(e, 1) for e in gl if e > 100.0)}
     cov = [a + b for a, b in zip(_coverage(forest), _coverage(guided), strict=True)]
@@ -430,11 +503,19 @@ def main() -> None:
     k.add_argument("--seed0", type=int, default=105)
     k.add_argument("--look", default="1.0,0.5,0.25,0.125", help="look_weight candidates, comma separated")
     k.add_argument("--no-flights", action="store_true", help="fly only (the table is written when all are scored)")
+    m = sub.add_parser("choose-misfit")
+    m.add_argument("--runs", type=int, default=5)
+    m.add_argument("--seed0", type=int, default=105)
+    m.add_argument("--forest-runs", type=int, default=20)
+    m.add_argument("--forest-seed0", type=int, default=100)
+    m.add_argument("--misfit", default="off,6,3,1.5", help="MAX_MISFIT candidates, comma separated (off: no gate)")
+    m.add_argument("--only", default=None, help="fly this one candidate only (no table)")
     f = sub.add_parser("fidelity")
     f.add_argument("--seeds", type=int, default=3)
     sub.add_parser("report")
     args = ap.parse_args()
-    cmds = {"choose": cmd_choose, "choose-look": cmd_choose_look, "run": cmd_run, "fidelity": cmd_fidelity,
+    cmds = {"choose": cmd_choose, "choose-look": cmd_choose_look,
+            "choose-misfit": cmd_choose_misfit, "run": cmd_run, "fidelity": cmd_fidelity,
             "report": cmd_report}
     cmds[args.cmd](args)
 

@@ -59,6 +59,29 @@ def test_located_only_over_the_mean_with_a_small_radius_and_enough_packets():
     assert cmd2.kind == "located" and st2 == st
 
 
+def test_located_only_when_the_packets_agree_with_the_mean():
+    p = GuidanceParams(locate_radius_m=6.0, stop_dist_m=4.0, min_packets=10, max_misfit=3.0)
+    vs = VehicleState(0.0, (10.0, 10.0, -15.0))
+    b = _belief(vs.pos_ned_m, (11.0, 12.0), 0.0, 5.0)
+    for misfit, located in ((1.2, True), (3.0, True), (7.5, False), (math.nan, False)):
+        _, cmd = guidance_step(GuidanceState.initial(), b._replace(misfit=misfit), vs, p)
+        assert (cmd.kind == "located") == located, misfit
+    _, cmd = guidance_step(GuidanceState.initial(), b, vs, p._replace(max_misfit=math.inf))
+    assert cmd.kind == "located"  # no gate: an unknown misfit does not block
+    po = p._replace(orbit_radius_m=12.0, orbit_laps=1.0)  # orbiting: the laps are flown, the gate still holds
+    for misfit, located in ((1.2, True), (7.5, False)):
+        st, pos = GuidanceState.initial(), np.array([11.0, 12.0, -15.0])
+        for k in range(200):
+            st, cmd = guidance_step(st, b._replace(t_s=float(k), misfit=misfit),
+                                    VehicleState(float(k), tuple(pos)), po)
+            if cmd.kind != "velocity":
+                break
+            pos = pos + np.array(cmd.vel_ned_ms)
+        assert (cmd.kind == "located") == located, misfit
+        if not located:
+            assert cmd.kind == "velocity" and "contradict" in cmd.reason and "7.5 > 3" in cmd.reason
+
+
 def test_hold_coast_then_lost_and_a_vague_target_is_given_up():
     p = GuidanceParams(hold_after_s=4.0, lost_after_s=20.0, coast_speed_ms=1.0, coast_s=5.0, max_guide_s=100.0)
     vs = VehicleState(0.0, (0.0, 0.0, -30.0))

@@ -68,6 +68,11 @@ class _Recorder:
 class _Beliefs:
     def __init__(self):
         self.b: dict[bytes, Belief] = {}
+        self.forgotten: list[bytes] = []
+
+    def forget(self, m):
+        self.forgotten.append(m)
+        self.b.pop(m, None)
 
     def belief(self, m):
         return self.b.get(m)
@@ -76,7 +81,8 @@ class _Beliefs:
         return np.eye(2)
 
     def misfit(self, m):
-        return 1.0
+        b = self.b.get(m)
+        return 1.0 if b is None or not math.isfinite(b.misfit) else b.misfit
 
 
 def _guide(max_targets=1):
@@ -120,7 +126,7 @@ def test_guide_locates_only_after_circling_a_steady_mean_and_reports_its_radius(
     g, mac = _guide()
     mean = (30.0, 40.0)
     pos = np.array([0.0, 0.0, -40.0])
-    g.est.b[mac] = Belief(0.5, math.atan2(40, 30), math.radians(35.0), 0.9, mean, 5.0, 200)
+    g.est.b[mac] = Belief(0.5, math.atan2(40, 30), math.radians(35.0), 0.9, mean, 5.0, 200, misfit=1.0)
     end, t = None, 0.0
     while end is None and t < 300.0:
         t += 1.0
@@ -153,6 +159,26 @@ def test_guide_does_not_locate_a_mean_that_keeps_jumping():
         if g.veh.velocities:
             pos = pos + g.veh.velocities[-1] * 1.0
     assert g.tracks[mac].located_s is None
+
+
+def test_guide_contradicted_by_its_packets_gives_up_and_starts_the_track_over():
+    g, mac = _guide()
+    g.params = g.params._replace(max_misfit=3.0)
+    mean, pos = (30.0, 40.0), np.array([0.0, 0.0, -40.0])
+    end, t = None, 0.0
+    while g.phase != "explore" or t < 2.0:  # a tight, steady posterior whose packets point elsewhere
+        t += 1.0
+        g.est.b[mac] = Belief(t - 0.2, math.atan2(40, 30), math.radians(35.0), 0.9, mean, 2.0, 900, misfit=8.0)
+        end = g.decide(t, _report(pos))
+        pos = pos + g.veh.velocities[-1] * 1.0 if g.veh.velocities else pos
+        assert end is None and t < 400.0
+    assert g.tracks[mac].located_s is None and not g.veh.reports  # never reported
+    assert any(d["reason"].startswith("orbit") and "contradict" in d["reason"] for d in g.rec.decisions)
+    assert g.est.forgotten == [mac]  # its posterior is dropped: the next approach starts from fresh packets
+    restart = [e for e in g.rec.events if e[0] == "restart"]
+    assert len(restart) == 1 and "misfit 8.00 > 3" in restart[0][2]["what"]
+    lost = [e for e in g.rec.events if e[0] == "phase" and "lost" in e[2].get("why", "")]
+    assert lost and "not located after" in lost[0][2]["why"]
 
 
 def test_estimation_turns_each_snapshot_with_the_pose_at_its_own_capture_time(root):

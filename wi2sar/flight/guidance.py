@@ -15,8 +15,10 @@ drone to the target and the posterior of the target's ground position (mean, 90 
   depend on the direction in the body frame) do not repeat, and the bearings cross;
 - **located**: when the drone is over the mean (within ``stop_dist_m``; with an orbit: after ``orbit_laps`` of it),
   the posterior's 90 % radius is at most ``locate_radius_m`` after at least ``min_packets`` packets, and the mean
-  has held still (within ``stable_m`` over ``stable_s``): the report is the posterior mean and that radius -- the
-  evidence, not a rule of thumb;
+  has held still (within ``stable_m`` over ``stable_s``), and the packets agree with it (the belief's ``misfit``
+  at most ``max_misfit``): the report is the posterior mean and that radius -- the evidence, not a rule of thumb.
+  Packets that keep contradicting a tight posterior (a faint phone far off, whose packets the fusion has pinned
+  to a nearby cell) never locate it: the approach ends lost after ``max_guide_s``;
 - **hold** (zero velocity, or a coast along the last bearing for ``coast_s``) when packets stop for
   ``hold_after_s``; **lost** after ``lost_after_s`` without packets, or when ``max_guide_s`` pass without a
   location (too little evidence: the target is reported as not located).
@@ -32,7 +34,8 @@ class Belief(NamedTuple):
     """A target's fused estimate: t_s (time of its last packet); bearing_rad (clockwise from north) /
     depression_rad (+ below) of the direction from the drone; quality (0..1); mean_ne (north, east) m and
     radius90_m of the ground-position posterior; packets fused so far; rss_dbm the strongest reading of the
-    last packet (NaN: unknown; for the logs)."""
+    last packet (NaN: unknown; for the logs); misfit: how far, on average, the recent packets' evidence puts the
+    posterior mean below each packet's own best direction (:mod:`wi2sar.doa.consistency`; NaN: not yet known)."""
 
     t_s: float
     bearing_rad: float
@@ -42,6 +45,7 @@ class Belief(NamedTuple):
     radius90_m: float
     packets: int
     rss_dbm: float = math.nan
+    misfit: float = math.nan
 
 
 class VehicleState(NamedTuple):
@@ -77,6 +81,7 @@ class GuidanceParams(NamedTuple):
     orbit_laps: float = 1.0
     stable_m: float = 0.0  # located only if the mean moved at most this (0: no such check) ...
     stable_s: float = 10.0  # ... over the last this many seconds (a posterior still on the move has not converged)
+    max_misfit: float = math.inf  # ... and only if the belief's misfit is at most this (inf: no such check)
 
 
 DEFAULT_PARAMS = GuidanceParams()
@@ -154,7 +159,7 @@ def guidance_step(state: GuidanceState, belief: Belief | None, vehicle: VehicleS
     if p.orbit_radius_m > 0 and trusted and (st.orbit_angle is not None or dist <= p.stop_dist_m):
         return _orbit(st, b, n, e, alt, dn, de, dist, p)
     if (trusted and dist <= p.stop_dist_m and b.radius90_m <= p.locate_radius_m and b.packets >= p.min_packets
-            and stable(st, now, p)):
+            and stable(st, now, p) and consistent(b, p)):
         st = st._replace(mode="located", target_ned_m=(float(b.mean_ne[0]), float(b.mean_ne[1])),
                          uncertainty_m=float(b.radius90_m))
         return st, Command("located", zero, None, f"over the posterior mean ({dist:.1f} m), radius90 "
@@ -191,6 +196,12 @@ def stable(st: GuidanceState, now: float, p: GuidanceParams) -> bool:
     return all(math.hypot(n - n1, e - e1) <= p.stable_m for _, n, e in window)
 
 
+def consistent(b: Belief, p: GuidanceParams) -> bool:
+    """Do the packets agree with the belief's position: its misfit at most ``max_misfit``? (An unknown misfit
+    passes only when there is no such check.)"""
+    return p.max_misfit == math.inf or (math.isfinite(b.misfit) and b.misfit <= p.max_misfit)
+
+
 def _located(st: GuidanceState, b: Belief, why: str) -> tuple[GuidanceState, Command]:
     st = st._replace(mode="located", target_ned_m=(float(b.mean_ne[0]), float(b.mean_ne[1])),
                      uncertainty_m=float(b.radius90_m))
@@ -209,7 +220,7 @@ def _orbit(st: GuidanceState, b: Belief, n: float, e: float, alt: float, dn: flo
         swept += abs(d)
     st = st._replace(mode="approach", orbit_angle=ang, orbit_swept=swept)
     if (swept >= 2 * math.pi * p.orbit_laps and b.radius90_m <= p.locate_radius_m and b.packets >= p.min_packets
-            and stable(st, st.means[-1][0] if st.means else 0.0, p)):
+            and stable(st, st.means[-1][0] if st.means else 0.0, p) and consistent(b, p)):
         return _located(st, b, f"circled the posterior mean {swept / (2 * math.pi):.1f} times")
     tangent = ang + math.pi / 2  # the direction of travel around the circle
     radial = p.orbit_radius_m - dist  # > 0: too close to the centre, move out
@@ -220,8 +231,9 @@ def _orbit(st: GuidanceState, b: Belief, n: float, e: float, alt: float, dn: flo
         vn, ve = vn * p.cruise_speed_ms / sp, ve * p.cruise_speed_ms / sp
     vd = min(p.descend_rate_ms, alt - p.final_alt_m) if alt > p.final_alt_m + 0.5 else 0.0
     yaw = math.atan2(de, dn) % (2 * math.pi)  # face the mean
+    why = "" if consistent(b, p) else f", packets contradict it (misfit {b.misfit:.1f} > {p.max_misfit:g})"
     return st, Command("velocity", (vn, ve, vd), yaw, f"orbit {swept / (2 * math.pi):.2f}: {dist:.0f} m from the "
-                       f"mean, radius90 {b.radius90_m:.1f} m", bearing_rad=yaw, depression_rad=b.depression_rad)
+                       f"mean, radius90 {b.radius90_m:.1f} m{why}", bearing_rad=yaw, depression_rad=b.depression_rad)
 
 
 class TargetQueue:
@@ -262,5 +274,5 @@ class TargetQueue:
         self.results[target_id] = result
 
 
-__all__ = ["Belief", "VehicleState", "GuidanceParams", "GuidanceState", "Command", "guidance_step", "TargetQueue",
-           "DEFAULT_PARAMS"]
+__all__ = ["Belief", "VehicleState", "GuidanceParams", "GuidanceState", "Command", "guidance_step", "consistent",
+           "TargetQueue", "DEFAULT_PARAMS"]

@@ -200,7 +200,7 @@ class Estimation:
                 widen = math.sqrt(self.dispersion[ta].factor(MISFIT_E0))
                 self.beliefs[ta] = Belief(fz.t_s, fz.bearing_rad, fz.el_rad, fz.quality,
                                           (float(fz.mean_ne[0]), float(fz.mean_ne[1])), widen * tr.radius_m(0.9),
-                                          fz.packets, best)
+                                          fz.packets, best, self.dispersion[ta].mean)
         return out
 
     def _estimate(self, rss: np.ndarray, rot: np.ndarray):
@@ -221,6 +221,12 @@ class Estimation:
         e = Estimate(*(np.concatenate([o[0][i] for o in outs]) for i in range(4)))
         pk = Packet(*(np.concatenate([o[1][i] for o in outs]) for i in range(2)))
         return e, pk
+
+    def forget(self, target: bytes) -> None:
+        """Drop the target's fused posterior, belief and misfit: its next packet starts a fresh track (the
+        evidence so far contradicted the position it had settled on)."""
+        for d in (self.tracks, self.beliefs, self.dispersion):
+            d.pop(target, None)
 
     def belief(self, target: bytes) -> Belief | None:
         return self.beliefs.get(target)

@@ -33,6 +33,9 @@ MAX_GUIDE_S = 240.0  # not located after this long: lost (reported not located),
 COAST_SPEED_MS, COAST_S = 1.0, 10.0  # a silent spell: on along the last bearing, slowly, for at most 10 s
 ORBIT_RADIUS_M, ORBIT_SPEED_MS, ORBIT_LAPS = 12.0, 2.0, 1.0  # circle the mean before locating (0: hover)
 STABLE_M, STABLE_S = 3.0, 10.0  # located only when the mean held within STABLE_M over STABLE_S (0: no check)
+MAX_MISFIT = 3.0  # located only when the packets agree with the mean (misfit at most this); a target lost with
+# a larger misfit starts a fresh track. Chosen by design/mission_study.py choose-misfit on both trials' training
+# seeds (guided large area 105..109, forest 100..119; candidates off / 6 / 3 / 1.5)
 FRESH_S = HOLD_AFTER_S  # a target enters guidance only with a belief this recent
 REQUEUE_AFTER_S = 20.0  # a lost target may be approached again after this long (with a fresh belief)
 
@@ -60,13 +63,24 @@ def guidance_params(sc) -> GuidanceParams:
                           min_packets=MIN_PACKETS, min_quality=MIN_QUALITY, hold_after_s=HOLD_AFTER_S,
                           lost_after_s=LOST_AFTER_S, max_guide_s=MAX_GUIDE_S, coast_speed_ms=COAST_SPEED_MS,
                           coast_s=COAST_S, coast_alt_m=sc.drone.alt_m, orbit_radius_m=ORBIT_RADIUS_M,
-                          orbit_speed_ms=ORBIT_SPEED_MS, orbit_laps=ORBIT_LAPS, stable_m=STABLE_M, stable_s=STABLE_S)
+                          orbit_speed_ms=ORBIT_SPEED_MS, orbit_laps=ORBIT_LAPS, stable_m=STABLE_M, stable_s=STABLE_S,
+                          max_misfit=MAX_MISFIT)
 
 
 def may_approach(t_s: float, belief, lost_until_s: float, located: bool) -> bool:
     """Queue a target for guidance: not located, not in its post-loss pause, and a belief at most ``FRESH_S``
     old (an older one only hovers -- the survey leg flies on toward the phone instead)."""
     return not located and t_s >= lost_until_s and belief is not None and t_s - belief.t_s <= FRESH_S
+
+
+def restart_if_contradicted(estimation, target: bytes, params: GuidanceParams) -> float | None:
+    """A target just lost: if its packets contradicted the posterior (misfit above ``params.max_misfit``), drop its
+    track so the next approach starts from fresh packets; returns that misfit, or None when the track is kept."""
+    m = estimation.misfit(target)
+    if math.isfinite(m) and m > params.max_misfit:
+        estimation.forget(target)
+        return m
+    return None
 
 
 def resume_item(reported_seq: int, first_wp_seq: int) -> int:
@@ -183,7 +197,12 @@ class MissionGuide:
         if cmd.kind == "located":
             self._located(t_s, tr, cmd)
         else:  # lost: back to exploration; queued again after REQUEUE_AFTER_S (with a fresh belief)
-            tr.lost_until_s = t_s + REQUEUE_AFTER_S  # its evidence stays: the posterior is kept
+            tr.lost_until_s = t_s + REQUEUE_AFTER_S  # its evidence stays: the posterior is kept ...
+            m = restart_if_contradicted(self.est, target, self.params)  # ... unless the packets contradicted it
+            if m is not None:
+                self.rec.event("restart", t_s, mac=mac_str(target),
+                               what=f"the packets contradicted the posterior (misfit {m:.2f} > "
+                                    f"{self.params.max_misfit:g}): its track starts over")
             self.queue.done(mac_str(target), False, t_s=t_s, reason=cmd.reason)
             self.rec.event("phase", t_s, phase="explore", why=f"target {mac_str(target)} lost: {cmd.reason}")
         n_loc = sum(1 for x in self.tracks.values() if x.located_s is not None)
@@ -229,4 +248,4 @@ class MissionGuide:
 
 
 __all__ = ["MissionGuide", "survey", "guidance_params", "vehicle_state", "survey_complete", "may_approach",
-           "resume_item", "REQUEUE_AFTER_S"]
+           "resume_item", "restart_if_contradicted", "REQUEUE_AFTER_S", "MAX_MISFIT"]

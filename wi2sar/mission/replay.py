@@ -54,7 +54,7 @@ def replay(out_dir: str | Path) -> dict:
     from wi2sar.flight.guidance import GuidanceParams, GuidanceState, guidance_step
     from wi2sar.frames import rotation_from_euler
     from wi2sar.mission.estimation import Estimation, load_beam
-    from wi2sar.mission.guide import vehicle_state
+    from wi2sar.mission.guide import restart_if_contradicted, vehicle_state
     from wi2sar.mission.loop import enable_compile_cache
     from wi2sar.runtime.frame import mac_bytes
 
@@ -77,7 +77,8 @@ def replay(out_dir: str | Path) -> dict:
     mount = np.asarray(rotation_from_euler(*np.radians(start.get("mount_rotation_deg", [0.0, 0.0, 0.0]))))
     ground = float(start.get("ground_down_m", 0.0))
     estimation = Estimation(DirectionFinder(template, layout, mount_rotation=mount), ground, start.get("floor_dbm"))
-    gp = GuidanceParams(**start["guide"])
+    gp = GuidanceParams(**{k: math.inf if v is None and k == "max_misfit" else v  # JSON has no inf
+                           for k, v in start["guide"].items()})
     by_tick = defaultdict(list)  # the loop's own ticks: same rows, same order -> the same batches and fusion
     for s in snaps:
         by_tick[s["fused_t_s"]].append(_Snap(s))
@@ -104,6 +105,8 @@ def replay(out_dir: str | Path) -> dict:
             gstate, cmd = guidance_step(gstate, b if fresh else None, vs, gp)
             kind, vel = cmd.kind, np.array(cmd.vel_ned_ms)
             point = None if cmd.target_ned_m is None else (*cmd.target_ned_m, ground)
+            if kind == "lost":
+                restart_if_contradicted(estimation, tgt, gp)
             if kind in ("located", "lost"):
                 target, prev_phase = None, "explore"
             else:
