@@ -386,8 +386,9 @@ def markdown(rep: dict) -> str:
     gu = rep.get("large_area_guided_unseen") or {}
     n_loc, n_ph = (gu.get("phones_located") or [0, 0])[:2]
     fo = rep.get("forest_unseen") or {}
-    forest_lost = (f"; the gate also costs the forest trial {fo['runs'] - fo['located']} of its {fo['runs']} victims, "
-                   "whose packets under the canopy disagree more" if fo and fo["located"] < fo["runs"] else "")
+    forest_lost = (f"; the gate also costs the forest trial {fo['runs'] - fo['located']} of its {fo['runs']} victims "
+                   "(unseen seed 15: the mean 1-3 m from the phone, yet the packets' misfit 6.5-7 under the canopy, "
+                   "refused on four approaches)" if fo and fo["located"] < fo["runs"] else "")
     if fl and fl["over_100_m"]:
         far = (f"{len(fl['over_100_m'])} of the {fl['located']} located phones "
                f"({', '.join(f'{e:.0f}' for e in fl['over_100_m'])} m) is still reported more than 100 m off with a "
@@ -405,7 +406,11 @@ def markdown(rep: dict) -> str:
             "true shallow one: the fusion can pin such a phone under the drone. Its packets then contradict the "
             "pinned position (misfit 5-14 nats, against about 1 for a phone located right), so "
             f"{far}; the guided drone spends up to {MAX_GUIDE_S:g} s on such a phone before the survey resumes and "
-            "the phone's track starts over. A range term in "
+            "the phone's track starts over. A relative gate was tried and not kept: the misfit at the mean minus "
+            "the least misfit over 82 places (rings of 25-400 m around the mean and the drone), which is 0 for a "
+            "lens the model does not know and 10-11 nats for a synthetic pinned phone (the setup of "
+            "tests/test_consistency.py), but on the guided training seeds 106 and 107 it still located IP11 293 "
+            "and 331 m off at thresholds 4 and 2 (why was not examined). A range term in "
             "the fusion was tried and not kept: each cell's z = the packet's profiled level read at the cell's "
             "direction + 10 n log10(slant range), the phone's transmit level integrated out (flat prior), scale "
             "sigma; n = 1.0 and sigma = 2.6 dB from the flights (within-target spread of z at the truth, fig12b + "
