@@ -190,9 +190,11 @@ def test_fly_survey_cli_on_sitl(sitl, tmp_path, capsys):
 
 # --------------------------------------------------------------------------------------------------- missions
 @pytest.mark.xfail(strict=False, reason="known defect (design/mission_study.md, Known gaps): phone b wakes when the "
-                   "drone is ~130 m off at 15-25 m, 5-8 deg down, outside every antenna's cap; its packets point "
-                   "through the lens's back lobe, the opposite way, and in some runs the drone follows them until it "
-                   "loses b (in others b is located within 2 m: the outcome depends on the autopilot's timing)")
+                   "drone is 160-250 m off at 14-25 m, 4-8 deg down, outside every antenna's cap; its packets point "
+                   "through the lens's back lobe, the opposite way, and the drone follows them until it loses b (the "
+                   "locate gate keeps b from being reported where it is not; its track restarts, and the run ends at "
+                   "its duration with b not located). In earlier runs b was sometimes located within 2 m: the "
+                   "outcome depends on the autopilot's timing")
 def test_mission_two_phones_detours_reports_resumes_and_lands(sitl, tmp_path, root):
     """The whole mission on ArduPilot: survey upload + AUTO, a GUIDED detour per phone, each target reported
     (STATUSTEXT), the survey resumed at the interrupted item with MAV_CMD_DO_SET_MISSION_CURRENT (acked, confirmed
