@@ -263,8 +263,9 @@ def test_forest_mission_in_gusty_wind_locates_and_lands_on_the_autopilot_clock(s
 def test_link_loss_of_10_s_during_the_approach_rides_through_arducopters_gcs_failsafe(sitl, tmp_path, root):
     """10 s of radio silence both ways while the vehicle approaches the phone: ArduPilot's GCS failsafe (set by the
     mission: RTL after 15 s) does not fire, the GUIDED setpoints expire and the vehicle holds; the mission logs the
-    loss and the recovery, commands again and locates the phone; nothing is lost from the logs."""
-    s = sitl()
+    loss and the recovery, commands again and locates the phone; nothing is lost from the logs. At speedup 10: the
+    cut is 10 vehicle seconds, 1 wall second, long enough for a loaded machine's mission loop to notice it."""
+    s = sitl(speedup=10)
     cutter = LinkCutter(s.port)
     op = Operator(s.operator_conn)
     op.when("cut", after_modes("AUTO", "GUIDED", hold_s=3.0), lambda link: cutter.cut(10.0, link.clock))
@@ -277,9 +278,15 @@ def test_link_loss_of_10_s_during_the_approach_rides_through_arducopters_gcs_fai
     assert [d[1] for d in op.done] == ["cut"] and cutter.cuts[0][2] > 0  # bytes were dropped both ways
     lost = first_fault(events, "MAVLink link lost")
     back = next(e for e in events if e["event"] == "recovered" and "MAVLink link back" in e["what"])
-    assert 5.0 <= back["t_s"] - lost["t_s"] <= 12.0  # declared lost 3 s after the last heartbeat
-    rx = [r["t_s"] for r in tel if r["kind"] == "rx"]
-    assert max(np.diff(rx)) >= 8.0  # the gap is in the telemetry log; what came before and after is all there
+    # lost, then back; how far apart on the mission clock depends on the load (through a silence it runs at the
+    # wall's pace, then re-anchors on the next stamp, before or after the first heartbeat), so the outage is
+    # checked on the autopilot's own stamps below
+    assert back["t_s"] > lost["t_s"]
+    # the gap is in the telemetry log, what came before and after is all there: the cut lasted 10 vehicle seconds
+    # (the operator's clock), so the autopilot's own stamps jump by that much. (Not the mission clock: it runs at the
+    # wall's pace through a silence and re-anchors on the next stamp, so its gap depends on the machine's load.)
+    boot = sorted(r["time_boot_ms"] for r in tel if r["kind"] == "rx" and "time_boot_ms" in r)
+    assert max(np.diff(boot)) / 1000.0 >= 8.0
     texts = " | ".join(t for _, t in statustexts(tel))
     assert "GCS Failsafe" not in texts  # rode through: ArduPilot kept the vehicle in GUIDED, holding
     assert res["flight"]["autopilot_params"]["FS_GCS_TIMEOUT"] == 15.0

@@ -104,6 +104,7 @@ class Telemetry:
     armed: bool = False
     system_status: int = 0
     last_heartbeat_s: float | None = None
+    last_heartbeat_wall_s: float | None = None  # time.monotonic() at that heartbeat
     time_boot_ms: int = 0
     lat_deg: float | None = None
     lon_deg: float | None = None
@@ -397,6 +398,7 @@ class AutopilotLink:
                 self.log.write("state", now, mode=mode, armed=armed)
                 self._say(f"vehicle: mode {mode}, {'armed' if armed else 'disarmed'}")
             tel.mode, tel.armed, tel.system_status, tel.last_heartbeat_s = mode, armed, msg.system_status, now
+            tel.last_heartbeat_wall_s = time.monotonic()
             self._autopilot = msg.autopilot
             self._vehicle_type = msg.type
         elif t == "GLOBAL_POSITION_INT":

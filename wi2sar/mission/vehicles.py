@@ -350,11 +350,19 @@ class MavVehicle:
     def link_ok(self) -> bool:
         """The autopilot's heartbeat within the last 3 s (vehicle time). A live link is drained first: a loop
         busier than the autopilot (SITL at 20x: 3 vehicle seconds are 150 ms of wall) must not read its own
-        delay as a lost link."""
+        delay as a lost link. Through a silence the autopilot's clock runs at the wall's pace at most
+        (:mod:`wi2sar.flight.clock`), so the heartbeat is also overdue once the wall time since it, at the
+        autopilot's last measured pace, is 3 vehicle seconds (SITL at 20x: a 10 s outage is half a wall second)."""
         if self.server is None:
             self.link.poll()
-        hb = self.link.telemetry.last_heartbeat_s
-        return hb is not None and self.now() - hb < 3.0
+        tel = self.link.telemetry
+        hb = tel.last_heartbeat_s
+        if hb is None or self.now() - hb >= 3.0:
+            return False
+        clk = self.link.autopilot_clock
+        if self.server is None and clk is not None and tel.last_heartbeat_wall_s is not None:
+            return (time.monotonic() - tel.last_heartbeat_wall_s) * clk.rate < 3.0
+        return True
 
     def truth_pose(self):
         """(pos_ned (3,), R body->NED) of the real vehicle, for the radio world: the built-in vehicle's state,
