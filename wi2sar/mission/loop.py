@@ -187,22 +187,16 @@ def _build(sc: Scenario, out_dir: str | Path, seed: int | None, vehicle: str, ti
                   ground_down_m)
 
 
-def _fly(parts: _Parts, vehicle: str, speed: float | None, progress: bool, tick_s: float, decide_s: float,
-         write_pictures: bool, explore_rate_hz: float, limits) -> dict:
-    """Connect the vehicle, take off and fly the survey; the loop (radio, frames, estimation, decisions, vehicle)
-    until the mission ends; then the vehicle home, the score and the outputs."""
+def _launch(parts: _Parts, vehicle: str, limits):
+    """Connect the vehicle, check it is ready, place the scenario at an external autopilot's home, take off and
+    start the survey in AUTO: (vehicle, scenario, survey plan, mission items). A refusal is one UserError line,
+    after the vehicle is brought home and the logs are closed."""
     from wi2sar.flight.link import LinkError
-    from wi2sar.mission.estimation import PoseHistory
-    from wi2sar.mission.guide import MissionGuide, survey
-    from wi2sar.mission.score import RangeWatch, score
-    from wi2sar.mission.targets import Track
+    from wi2sar.mission.guide import survey
     from wi2sar.mission.vehicles import MavVehicle, placed_center, placed_scenario, sim_vehicle_params
-    from wi2sar.runtime.frame import mac_str
-    from wi2sar.sim.channel import working_range_m
-    from wi2sar.sim.world import Pose
 
-    sc, seed, wall0, timer, beam_desc, source, rec, pipeline, estimation, spacing, splan, items, plan, \
-        ground_down_m = parts
+    sc, seed, rec, spacing, splan, items, plan = (parts.sc, parts.seed, parts.rec, parts.spacing, parts.splan,
+                                                  parts.items, parts.plan)
     home_ne = (float(plan[0][0]), float(plan[0][1]))
     try:
         veh = MavVehicle(sc.area.center_lat_deg, sc.area.center_lon_deg, home_ne,
@@ -235,12 +229,30 @@ def _fly(parts: _Parts, vehicle: str, speed: float | None, progress: bool, tick_
         if isinstance(exc, UserError):
             raise
         raise UserError(f"--vehicle {vehicle}: {stage} refused ({exc})") from None
+    return veh, sc, splan, items
+
+
+def _fly(parts: _Parts, vehicle: str, speed: float | None, progress: bool, tick_s: float, decide_s: float,
+         write_pictures: bool, explore_rate_hz: float, limits) -> dict:
+    """Launch (:func:`_launch`); the loop (radio, frames, estimation, decisions, vehicle) until the mission ends;
+    the vehicle home; then the result and outputs (:func:`_result`)."""
+    from wi2sar.mission.estimation import PoseHistory
+    from wi2sar.mission.guide import MissionGuide
+    from wi2sar.mission.score import RangeWatch
+    from wi2sar.mission.targets import Track
+    from wi2sar.runtime.frame import mac_str
+    from wi2sar.sim.channel import working_range_m
+    from wi2sar.sim.world import Pose
+
+    wall0, timer, source, rec, pipeline, estimation = (parts.wall0, parts.timer, parts.source, parts.rec,
+                                                       parts.pipeline, parts.estimation)
+    veh, sc, splan, items = _launch(parts, vehicle, limits)
     t0 = veh.now()
     veh.inject(sc.faults, t0)  # the built-in vehicle's injected link losses (the scenario's faults)
     poses = PoseHistory(veh.link, t0)  # what the autopilot reported, at each snapshot's own capture time
     tracks: dict[bytes, Track] = {}
     guide = MissionGuide(sc, veh, estimation, tracks, rec, items, len(items) - len(splan.waypoints_ne_m),
-                         ground_down_m, t0)
+                         parts.ground_down_m, t0)
     watch = RangeWatch(source.stations, working_range_m(15.0, sc.radio.sensitivity_dbm, sc.radio.freq_hz),
                        working_range_m(15.0, sc.radio.sensitivity_dbm, sc.radio.freq_hz, excess_db=NLOS_EXCESS_DB))
     health = _Health(rec)
@@ -313,7 +325,19 @@ def _fly(parts: _Parts, vehicle: str, speed: float | None, progress: bool, tick_
         sim_s = veh.now() - t0
         veh.finish()  # RTL unless someone else has the vehicle, then landed and disarmed (never raises: recorded)
         rec.close(source.stations)
-    # --- the result (simulation truth only here, to score)
+    return _result(parts, sc, vehicle, veh, guide, tracks, watch, health, counters, end_reason, sim_s, cpu_loop0,
+                   write_pictures)
+
+
+def _result(parts: _Parts, sc, vehicle: str, veh, guide, tracks: dict, watch, health, counters, end_reason: str,
+            sim_s: float, cpu_loop0: float, write_pictures: bool) -> dict:
+    """The mission's result (simulation truth only here, to score), its last events, and the outputs."""
+    from wi2sar.mission.score import score
+    from wi2sar.runtime.frame import mac_str
+
+    seed, wall0, timer, beam_desc, source, rec, pipeline, plan = (parts.seed, parts.wall0, parts.timer,
+                                                                  parts.beam_desc, parts.source, parts.rec,
+                                                                  parts.pipeline, parts.plan)
     wall_s = time.perf_counter() - wall0
     cpu_loop_s = time.process_time() - cpu_loop0
     targets = score(source.stations, tracks, pipeline.first_heard, watch.entered, veh.center)
