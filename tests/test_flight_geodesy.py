@@ -55,3 +55,32 @@ def test_attitude_buffer_pairs_nearest_time_boot_ms():
     buf.add_quaternion(1160, [math.cos(0.4), 0, 0, math.sin(0.4)])  # out of order insert, yaw 0.8
     dt, R = buf.nearest(1155)
     assert dt == 5 and math.atan2(R[1, 0], R[0, 0]) == pytest.approx(0.8)
+
+
+def test_one_point_and_arrays_convert_alike():
+    """A single point takes pyproj's scalar path, arrays the vectorized one: the same numbers either way."""
+    fr = LocalFrame(-35.3633, 149.1652, 584.0)
+    n, e, d = np.array([12.5, -300.0]), np.array([-40.0, 250.0]), np.array([-30.0, 2.0])
+    lat, lon, alt = fr.from_ned(n, e, d)
+    for k in range(2):
+        one = fr.from_ned(float(n[k]), np.float64(e[k]), d[k])
+        assert all(isinstance(x, float) for x in one)
+        np.testing.assert_allclose(one, (lat[k], lon[k], alt[k]), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(fr.to_ned(*one), (n[k], e[k], d[k]), rtol=0, atol=1e-6)
+
+
+def test_attitude_buffer_interpolates_between_samples_like_scipy_slerp():
+    """Between an ATTITUDE (Euler) and an ATTITUDE_QUATERNION sample 100 ms apart, the interpolated attitude is
+    scipy's slerp of the two (nlerp and slerp agree to ~1e-4 rad for a 14-degree step)."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    r0, r1 = (0.05, -0.10, 0.30), (0.12, 0.02, 0.52)
+    q1 = Rotation.from_euler("ZYX", r1[::-1]).as_quat()  # x, y, z, w
+    buf = AttitudeBuffer()
+    buf.add_euler(1000, *r0)
+    buf.add_quaternion(1100, [q1[3], q1[0], q1[1], q1[2]])
+    ref = Slerp([1000, 1100], Rotation.from_euler("ZYX", [r0[::-1], r1[::-1]]))
+    for t in (1000, 1025, 1050, 1090, 1100):
+        got = Rotation.from_matrix(buf.interpolated(t))
+        assert (got.inv() * ref([t])[0]).magnitude() < 2e-4, t
+    assert buf.interpolated(1700) is None  # beyond the last sample by more than max_gap_ms

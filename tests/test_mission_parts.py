@@ -262,6 +262,16 @@ def test_a_nic_that_listened_but_did_not_decode_is_evidence(root):
     silent[list(chains[next(iter(chains))].values())] = False  # that NIC is reported silent
     ev_s, _ = errors(Estimation(df, 0.0, floor_dbm=floor), silent)
     assert all(not (e.censored & ~silent).any() for e in ev_s)
+    # each snapshot with the NICs that were listening when it was taken (the loop estimates a decision's worth
+    # of them at once): the first half before that NIC fell silent, the second half after
+    half = len(snaps) // 2
+    paired = [(s, np.ones(layout.n, bool) if k < half else silent) for k, s in enumerate(snaps)]
+    ev_p = Estimation(df, 0.0, floor_dbm=floor).update(paired, level)
+    for e in ev_p:
+        k = int(e.target[0])
+        np.testing.assert_array_equal(e.censored, (ev_c if k < half else ev_s)[k].censored)
+    assert any(e.censored[~silent].any() for e in ev_p[:half]) and not any(e.censored[~silent].any()
+                                                                          for e in ev_p[half:])
 
 
 def test_a_random_direction_estimator_does_not_report_a_confident_position(tmp_path, root, monkeypatch):

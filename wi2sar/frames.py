@@ -19,6 +19,8 @@ broadcasting over leading dimensions: angles (...,) -> vectors (..., 3).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 try:  # jax is a hard dependency, but keep this module importable for lightweight tools
@@ -68,6 +70,11 @@ def bearing_from_world_dir(v):
 
 def rotation_from_euler(roll_rad, pitch_rad, yaw_rad):
     """Body(FRD)->world(NED) rotation matrices from aerospace ZYX Euler angles. (...,) -> (..., 3, 3)."""
+    if all(isinstance(a, (float, int, np.floating)) for a in (roll_rad, pitch_rad, yaw_rad)):  # one attitude: math
+        cr, sr, cp, sp = math.cos(roll_rad), math.sin(roll_rad), math.cos(pitch_rad), math.sin(pitch_rad)
+        cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+        return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                         [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], [-sp, cp * sr, cp * cr]])
     xp = _xp(roll_rad, pitch_rad, yaw_rad)
     cr, sr = xp.cos(roll_rad), xp.sin(roll_rad)
     cp, sp = xp.cos(pitch_rad), xp.sin(pitch_rad)
@@ -84,6 +91,13 @@ def rotation_from_quaternion(q):
     (..., 4) -> (..., 3, 3).
     """
     xp = _xp(q)
+    if xp is np and np.shape(q) == (4,):  # one attitude: math
+        w, x, y, z = (float(v) for v in q)
+        n = math.sqrt(w * w + x * x + y * y + z * z)
+        w, x, y, z = w / n, x / n, y / n, z / n
+        return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                         [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
     q = q / xp.linalg.norm(q, axis=-1, keepdims=True)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     row0 = xp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1)

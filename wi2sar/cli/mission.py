@@ -53,7 +53,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from wi2sar.doa.finder import flight_client, low_latency_dispatch
     from wi2sar.errors import UserError
+
+    if args.radio == "live" and not args.dry_run:  # onboard: one small estimate per tick, latency over throughput
+        low_latency_dispatch()
+    flight_client()  # the flight loop's process: JAX's CPU client with one XLA worker (wi2sar bench estimator)
 
     if args.replay:
         from wi2sar.mission.replay import replay
@@ -67,10 +72,6 @@ def _run(args: argparse.Namespace) -> int:
 
         if not args.config:
             raise UserError("--radio live needs --config onboard.toml (example: runtime/onboard.toml)")
-        if not args.dry_run:  # onboard: one small estimate per tick, latency over throughput (wi2sar bench estimator)
-            from wi2sar.doa.finder import low_latency_dispatch
-
-            low_latency_dispatch()
         return run_live(args.config, args.vehicle, args.dry_run, lambda s: print(s, file=sys.stderr),
                         scenario=args.scenario, out=args.out, progress=not args.quiet)
     if not args.scenario:

@@ -1,12 +1,16 @@
 """``wi2sar bench estimator``: the flight estimator's latency and throughput against baselines in the same run.
 
 Measured, each reported with its ratio to a baseline run here:
-- one packet, the flight loop's call (:meth:`DirectionFinder.estimate_one`, numpy in and out), default and inline
-  JAX dispatch, each in a fresh child process, back to back and paced at 1 ms (the loop waits for packets);
+- one packet, the flight loop's call (:meth:`DirectionFinder.estimate_one`, numpy in and out), each in a fresh child
+  process, back to back and paced at 1 ms (the loop waits for packets): as the flight loop makes it (JAX's default
+  dispatch, the client started with one XLA worker: :func:`wi2sar.doa.finder.flight_client`, as ``wi2sar mission``
+  and the onboard service start it), with JAX's defaults throughout (two workers here), and with inline dispatch;
+  each child also times the NumPy reference's one-packet call, so each ratio compares like with like;
 - a batch of packets (:func:`wi2sar.doa.estimator.estimate_batch`), snapshots per second;
 - the same search in NumPy (:mod:`wi2sar.doa.numpy_ref`), one packet and a batch;
 - one fusion step of one target (:meth:`wi2sar.doa.finder.Track.add_packets`, one packet), p50/p99, in the same
-  two child processes (the target is read on the default dispatch);
+  child processes (the targets are read in the flight loop's configuration; the batch throughput in JAX's
+  defaults, as design and replay run it);
 - the authors' FFT path (their released algorithm), per packet.
 Robustness on a shared machine: warm-up calls first, thousands of timed calls per configuration, percentiles,
 load average recorded.
@@ -88,11 +92,13 @@ def _fusion_steps(df, rss, rot, n: int) -> dict:
 
 
 def child(mode: str, quick: bool) -> dict:
-    """One-packet latency and batch throughput in this fresh process; mode "default" (JAX's async CPU dispatch)
-    or "inline" (:func:`wi2sar.doa.finder.low_latency_dispatch`, set before any JAX computation)."""
-    from wi2sar.doa.finder import low_latency_dispatch
+    """One-packet latency and batch throughput in this fresh process; mode "flight" (JAX's async CPU dispatch, one
+    XLA worker: :func:`wi2sar.doa.finder.flight_client`), "default" (JAX's defaults) or "inline"
+    (:func:`wi2sar.doa.finder.low_latency_dispatch`), each set before any JAX computation."""
+    from wi2sar.doa.finder import flight_client, low_latency_dispatch
 
     inline = low_latency_dispatch() if mode == "inline" else False
+    one_worker = flight_client() if mode == "flight" else False
     import jax
     import jax.numpy as jnp
 
@@ -102,7 +108,7 @@ def child(mode: str, quick: bool) -> dict:
     batch, best_of = (1024, 3) if quick else (8192, 7)
     df, _, rss, rot = _workload(max(batch, 4096))
     args = [(rss[k], rot[k]) for k in range(512)]
-    res: dict = {"mode": mode, "inline_dispatch": inline, "load_start": _load()}
+    res: dict = {"mode": mode, "inline_dispatch": inline, "one_xla_worker": one_worker, "load_start": _load()}
     trivial = jax.jit(lambda a, f: a + f)
     res["dispatch_floor"] = _time_calls(lambda a, r: np.asarray(trivial(a, np.float32(0))), args, n_single // 4, warm)
     t = time.perf_counter()
@@ -121,6 +127,11 @@ def child(mode: str, quick: bool) -> dict:
     res["batch_snapshots_per_s"] = round(batch / min(runs))
     res["batch_snapshots_per_s_median_run"] = round(batch / float(np.median(runs)))
     res["fusion_step"] = _fusion_steps(df, rss, rot, 500 if quick else 4000)
+    from wi2sar.doa.numpy_ref import NumpyEstimator
+
+    ref = NumpyEstimator(df.table, df.params)
+    res["numpy_single"] = _time_calls(lambda a, r: ref.estimate(a, -np.inf, r), args[:256], 300 if quick else 3000,
+                                      50)
     res["load_end"] = _load()
     return res
 
@@ -137,7 +148,9 @@ def run(args) -> dict:
     quick = bool(getattr(args, "quick", False))
     log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
     loads = {"start": _load()}
-    log("one-packet latency: child process, default dispatch")
+    log("one-packet latency: child process, as the flight loop runs it (default dispatch, one XLA worker)")
+    flight = _run_child("flight", quick)
+    log("one-packet latency: child process, JAX's defaults")
     default = _run_child("default", quick)
     log("one-packet latency: child process, inline dispatch (onboard setting)")
     inline = _run_child("inline", quick)
@@ -181,7 +194,8 @@ def run(args) -> dict:
 
     import jax
 
-    ours = default["single"]
+    ours = flight["single"]
+    np_here = flight["numpy_single"]
     return {
         "bench": "estimator",
         "device": str(jax.devices()[0]),
@@ -192,20 +206,30 @@ def run(args) -> dict:
         "accuracy": {"median_error_3db_noise_deg": round(float(np.median(err)), 2),
                      "p80_error_3db_noise_deg": round(float(np.percentile(err, 80)), 2),
                      "numpy_reference_max_difference_deg": round(float(np.max(diff)), 4)},
+        "ours_flight_loop": flight,
         "ours_default_dispatch": default,
         "ours_inline_dispatch": inline,
-        "numpy_same_search": {"single": np_single, "batch_snapshots_per_s": round(np_tput)},
-        "fusion_step": default["fusion_step"],
+        "numpy_same_search": {"single": np_single, "single_in_flight_child": np_here,
+                              "batch_snapshots_per_s": round(np_tput)},
+        "fusion_step": flight["fusion_step"],
+        "fusion_step_jax_defaults": default["fusion_step"],
         "fusion_step_inline_dispatch": inline["fusion_step"],
         "authors_fft": auth,
-        "targets": {"single_p99_ms<=0.5": ours["p99_ms"] <= 0.5, "batch>=50k/s": default["batch_snapshots_per_s"]
-                    >= 50_000, "fusion_p99_ms<=0.5": default["fusion_step"]["p99_ms"] <= 0.5},
+        "targets": {"single_p99_ms<=0.5": ours["p99_ms"] <= 0.5,
+                    "batch>=50k/s": default["batch_snapshots_per_s"] >= 50_000,
+                    "single_beats_numpy_p50_and_p99": ours["p50_ms"] < np_here["p50_ms"]
+                    and ours["p99_ms"] < np_here["p99_ms"],
+                    "batch_beats_numpy": default["batch_snapshots_per_s"] > np_tput,
+                    "fusion_p99_ms<=0.5": flight["fusion_step"]["p99_ms"] <= 0.5},
         "ratios": {
-            "single_p50_vs_numpy": ratio(np_single["p50_ms"], ours["p50_ms"]),
-            "single_p99_vs_numpy": ratio(np_single["p99_ms"], ours["p99_ms"]),
+            "single_p50_vs_numpy": ratio(np_here["p50_ms"], ours["p50_ms"]),
+            "single_p99_vs_numpy": ratio(np_here["p99_ms"], ours["p99_ms"]),
+            "jax_defaults_single_p50_vs_numpy": ratio(default["numpy_single"]["p50_ms"], default["single"]["p50_ms"]),
+            "jax_defaults_single_p99_vs_numpy": ratio(default["numpy_single"]["p99_ms"], default["single"]["p99_ms"]),
             "batch_vs_numpy": ratio(default["batch_snapshots_per_s"], np_tput),
             "single_p50_vs_authors_measured_here": ratio(auth["p50_ms"], ours["p50_ms"]),
             "single_p50_vs_authors_issue_13.6ms_other_machine": ratio(AUTHORS_ISSUE_MS, ours["p50_ms"]),
-            "single_p99_default_vs_inline_dispatch": ratio(ours["p99_ms"], inline["single"]["p99_ms"]),
+            "single_p99_one_worker_vs_jax_defaults": ratio(default["single"]["p99_ms"], ours["p99_ms"]),
+            "single_p99_flight_vs_inline_dispatch": ratio(ours["p99_ms"], inline["single"]["p99_ms"]),
         },
     }

@@ -140,7 +140,7 @@ class DirectionFinder:
 class Track:
     """One target's ground-plane fusion (:mod:`wi2sar.doa.fusion`), packets added in time order."""
 
-    PAD = (1, 2, 4, 8, 16, 32)  # packets per update, padded (one compile per size)
+    PAD = (1, 2, 4, 8, 32)  # packets per update, padded (one trace and compile per size)
 
     def __init__(self, finder: DirectionFinder, ground_down_m: float = 0.0):
         self.df = finder
@@ -212,6 +212,16 @@ class Track:
         return self.add_packets(pk, rot, drone_ned, t_s)
 
 
+def _jax_started() -> bool:
+    """Has JAX created its backends (after which client settings are fixed)?"""
+    try:
+        from jax._src import xla_bridge
+
+        return bool(xla_bridge._backends)
+    except (ImportError, AttributeError):  # private API moved: assume not
+        return False
+
+
 def low_latency_dispatch() -> bool:
     """Run jitted CPU calls inline in the calling thread (JAX's ``jax_cpu_enable_async_dispatch=False``), for the
     onboard process, whose loop waits for every estimate anyway. Process-wide and read when JAX creates its CPU
@@ -219,15 +229,35 @@ def low_latency_dispatch() -> bool:
     calls lose throughput (``wi2sar bench estimator``)."""
     import jax
 
-    try:
-        from jax._src import xla_bridge
-
-        started = bool(xla_bridge._backends)
-    except (ImportError, AttributeError):  # private API moved: trust the flag
-        started = False
-    if not started:
+    if not _jax_started():
         jax.config.update("jax_cpu_enable_async_dispatch", False)
     return not jax.config.values.get("jax_cpu_enable_async_dispatch", True)
 
 
-__all__ = ["DirectionFinder", "Track", "TrackEstimate", "low_latency_dispatch"]
+def flight_client() -> bool:
+    """Start JAX's CPU client with one XLA worker thread, for a flight loop's process (the onboard service, a
+    simulated mission, their benchmarks). XLA sizes its worker pool from the CPUs the process may use when the
+    client starts, and splits its larger kernels across that pool: a loop of small programs then waits on a
+    second thread for a part of each (the single call's p99 0.41-0.56 ms with two workers against 0.21-0.23 ms
+    with one, p50 0.24-0.27 against 0.13-0.14 ms, fresh processes on a 2-vCPU VM; ``wi2sar bench estimator``
+    measures both). The client is started with every thread on one CPU (:func:`wi2sar.cpu.pin`), then every
+    thread, XLA's worker included, gets its affinity back. Batches lose throughput (the worker is alone), so
+    design and replay processes keep the default. Call before the first JAX computation; returns whether the
+    client has one worker (False when JAX had already started, on one CPU, or with ``WI2SAR_PIN=0``)."""
+    if _jax_started():
+        return False
+    from wi2sar import cpu
+
+    token = cpu.pin()
+    if token is None:
+        return False
+    try:
+        import jax
+
+        jax.devices("cpu")
+    finally:
+        cpu.unpin(token)
+    return True
+
+
+__all__ = ["DirectionFinder", "Track", "TrackEstimate", "low_latency_dispatch", "flight_client"]

@@ -354,23 +354,31 @@ def floor_sigma_m(state: FusionState, mean_ne, drone_ned, floor_deg: float) -> f
 
 @jit_small_kernels
 def _distances(state: FusionState, mean_ne):
+    """[distances of the cells from mean_ne (S * S), their probabilities (S * S), the cell size] as one array (one
+    transfer)."""
     p = jnp.exp(state.logp - jax.scipy.special.logsumexp(state.logp))
-    return jnp.linalg.norm(cells_ne(state) - mean_ne, axis=-1).ravel(), p.ravel()
+    d = jnp.linalg.norm(cells_ne(state) - mean_ne, axis=-1)
+    return jnp.concatenate([d.ravel(), p.ravel(), state.cell_m[None]])
 
 
 def radius_m(state: FusionState, mean_ne, mass: float = 0.9, floor_sigma: float = 0.0) -> float:
     """Radius (m) of the disc around ``mean_ne`` holding ``mass`` of the posterior (cells sorted by distance, the
     radius interpolated within the cell that crosses ``mass``; plus, in quadrature, the radius holding ``mass`` of
     an isotropic Gaussian with the cell's own spread (cell / sqrt(12) per axis: where in its cell the target is)
-    and of one of ``floor_sigma`` per axis)."""
-    d, p = (np.asarray(x, float) for x in _distances(state, jnp.asarray(mean_ne, state.logp.dtype)))
+    and of one of ``floor_sigma`` per axis). Cells below 1e-9 of the mass are left out of the sort (together at
+    most 2.4e-6 of it on a 49 x 49 grid)."""
+    out = np.asarray(_distances(state, np.asarray(mean_ne, state.logp.dtype)), float)
+    n = (out.size - 1) // 2
+    d, p, cell = out[:n], out[n:2 * n], float(out[-1])
+    keep = p > 1e-9
+    d, p = d[keep], p[keep]
     order = np.argsort(d)
     d, cum = d[order], np.cumsum(p[order])
     k = min(int(np.searchsorted(cum, mass)), d.size - 1)
     lo, r0 = (cum[k - 1], d[k - 1]) if k > 0 else (0.0, 0.0)
     r = r0 + (d[k] - r0) * (mass - lo) / max(cum[k] - lo, 1e-300)
     q = np.sqrt(-2.0 * np.log(1.0 - mass))  # the Rayleigh quantile: 2.146 for 90 %
-    return float(np.sqrt(r * r + (q * float(state.cell_m)) ** 2 / 12.0 + (q * floor_sigma) ** 2))
+    return float(np.sqrt(r * r + (q * cell) ** 2 / 12.0 + (q * floor_sigma) ** 2))
 
 
 __all__ = ["FusionParams", "FusionState", "Fused", "init", "update", "step", "unpack", "summary", "regrid",

@@ -9,11 +9,13 @@ estimate is rotated with the attitude nearest in vehicle time (docs/conventions.
 from __future__ import annotations
 
 import bisect
+import math
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from pyproj.enums import TransformDirection
 
 from wi2sar import frames
 
@@ -44,14 +46,19 @@ class LocalFrame:
     # ENU --------------------------------------------------------------------------------------------
     def to_enu(self, lat_deg, lon_deg, alt_m):
         """Geodetic (deg, deg, m) -> local (east_m, north_m, up_m)."""
+        if _scalars(lat_deg, lon_deg, alt_m):  # one point: pyproj's scalar path is ~10x faster than arrays
+            e, n, u = self._fwd.transform(float(lat_deg), float(lon_deg), float(alt_m))
+            return float(e), float(n), float(u)
         e, n, u = self._fwd.transform(*np.broadcast_arrays(np.asarray(lat_deg, float), np.asarray(lon_deg, float),
                                                            np.asarray(alt_m, float)))
         return _out(e), _out(n), _out(u)
 
     def from_enu(self, east_m, north_m, up_m):
         """Local (east_m, north_m, up_m) -> geodetic (lat_deg, lon_deg, alt_m)."""
-        from pyproj.enums import TransformDirection
-
+        if _scalars(east_m, north_m, up_m):
+            lat, lon, alt = self._fwd.transform(float(east_m), float(north_m), float(up_m),
+                                                direction=TransformDirection.INVERSE)
+            return float(lat), float(lon), float(alt)
         x, y, z = np.broadcast_arrays(np.asarray(east_m, float), np.asarray(north_m, float), np.asarray(up_m, float))
         lat, lon, alt = self._fwd.transform(x, y, z, direction=TransformDirection.INVERSE)
         return _out(lat), _out(lon), _out(alt)
@@ -64,7 +71,12 @@ class LocalFrame:
 
     def from_ned(self, north_m, east_m, down_m):
         """Local (north_m, east_m, down_m) -> geodetic (lat_deg, lon_deg, alt_m)."""
-        return self.from_enu(east_m, north_m, -np.asarray(down_m, float))
+        return self.from_enu(east_m, north_m, -down_m if _scalars(down_m) else -np.asarray(down_m, float))
+
+
+def _scalars(*xs) -> bool:
+    return all(isinstance(x, (float, int, np.floating, np.integer)) or (isinstance(x, np.ndarray) and x.ndim == 0)
+               for x in xs)
 
 
 def _out(x):
@@ -100,6 +112,7 @@ class AttitudeBuffer:
         self.maxlen = maxlen
         self._t: deque[int] = deque()
         self._r: deque[tuple] = deque()  # ('q', wxyz) or ('e', (roll, pitch, yaw)); rotation on demand
+        self._q: deque[np.ndarray] = deque()  # each sample as a unit quaternion (w, x, y, z), for interpolation
 
     def __len__(self) -> int:
         return len(self._t)
@@ -114,20 +127,25 @@ class AttitudeBuffer:
         if self._t and t < self._t[-1] - 10_000:
             self._t.clear()
             self._r.clear()
+            self._q.clear()
         if not self._t or t >= self._t[-1]:
             if self._t and t == self._t[-1]:
                 if sample[0] == "q" or self._r[-1][0] == "e":  # same instant: prefer the quaternion
                     self._r[-1] = sample
+                    self._q[-1] = self._quaternion(sample)
                 return
             self._t.append(t)
             self._r.append(sample)
+            self._q.append(self._quaternion(sample))
         else:
             i = bisect.bisect_left(self._t, t)
             self._t.insert(i, t)
             self._r.insert(i, sample)
+            self._q.insert(i, self._quaternion(sample))
         while len(self._t) > self.maxlen:
             self._t.popleft()
             self._r.popleft()
+            self._q.popleft()
 
     @staticmethod
     def _rotation(sample: tuple) -> np.ndarray:
@@ -135,6 +153,10 @@ class AttitudeBuffer:
         if kind == "q":
             return np.asarray(frames.rotation_from_quaternion(np.asarray(v, float)))
         return np.asarray(frames.rotation_from_euler(*v))
+
+    @classmethod
+    def _quaternion(cls, sample: tuple) -> np.ndarray:
+        return np.asarray(frames.quaternion_from_rotation(cls._rotation(sample)), float)
 
     def nearest(self, time_boot_ms: int) -> tuple[int, np.ndarray] | None:
         """(|dt| in ms, body->NED rotation (3, 3)) of the sample nearest in time, or None when empty."""
@@ -163,13 +185,10 @@ class AttitudeBuffer:
         t0, t1 = self._t[i - 1], self._t[i]
         if t1 - t0 > 2 * max_gap_ms:
             return None
-        q0 = frames.quaternion_from_rotation(self._rotation(self._r[i - 1]))
-        q1 = frames.quaternion_from_rotation(self._rotation(self._r[i]))
-        if float(np.dot(q0, q1)) < 0.0:
-            q1 = -q1
+        q0, q1 = self._q[i - 1], self._q[i]
         f = (t - t0) / max(t1 - t0, 1e-9)
-        q = (1.0 - f) * q0 + f * q1
-        return np.asarray(frames.rotation_from_quaternion(q / np.linalg.norm(q)))
+        q = (1.0 - f) * q0 + (f if float(q0 @ q1) >= 0.0 else -f) * q1
+        return np.asarray(frames.rotation_from_quaternion(q / math.sqrt(float(q @ q))))
 
 
 def parse_latlon(text: str, where: str = "LAT,LON") -> tuple[float, float]:

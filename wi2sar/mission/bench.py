@@ -21,6 +21,9 @@ import tempfile
 
 
 def run(args) -> dict:
+    from wi2sar.doa.finder import flight_client
+
+    flight_client()  # started as ``wi2sar mission`` starts it: one XLA worker
     from wi2sar import resources
     from wi2sar.mission.loop import run_mission
     from wi2sar.sim.scenario import load_scenario

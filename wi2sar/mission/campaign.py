@@ -6,7 +6,7 @@ parsed once and handed to every run as the same object, results are collected by
 so a campaign gives the same runs whatever the number of workers or the order in which they finish.
 Ray (not a process pool) spreads the runs: over this machine's CPUs by default, or over a cluster (``address``; its
 nodes need this wi2sar installed, and each run's logs stay on the node that flew it). A worker is a Ray actor of
-one CPU that flies one mission at a time, pinned (:mod:`wi2sar.mission.cpu`) to a CPU of its node that no other
+one CPU that flies one mission at a time, pinned (:mod:`wi2sar.cpu`) to a CPU of its node that no other
 worker of the campaign there has. The work is Python-level frame handling and MAVLink in lock step with many
 small XLA programs: one process per mission is what scales it (JAX device sharding would not).
 """
@@ -90,7 +90,7 @@ class _Worker:
 
     def claim(self, rank: int) -> int | None:
         """Take the ``rank``-th CPU of this node (in the order this process may use them) for every mission."""
-        from wi2sar.mission.cpu import worker_cpu
+        from wi2sar.cpu import worker_cpu
 
         c = worker_cpu(rank)
         if c is not None:
@@ -98,7 +98,10 @@ class _Worker:
         return c
 
     def fly(self, sc, seed: int, out: str, pictures: bool) -> dict:
+        from wi2sar.doa.finder import flight_client
         from wi2sar.mission.loop import run_mission
+
+        flight_client()  # the first mission starts this worker's JAX client as ``wi2sar mission`` does
 
         return run_mission(sc, Path(out) / f"seed-{seed:04d}", seed=seed, progress=False, write_pictures=pictures)
 

@@ -25,7 +25,9 @@ from wi2sar.frames import dir_from_azel
 from wi2sar.sim.channel import DEFAULT_PARAMS, ChannelParams, analytic_gains_db
 from wi2sar.template.format import Template, load_template
 
-BATCHES = (1, 2, 4, 8, 16, 32)  # padded estimator batch sizes (the jitted search compiles once per size)
+# padded estimator batch sizes (the jitted search is traced and compiled once per size, at startup): a decision's
+# snapshots are estimated together, and a batch of 32 costs about what one of 8 does
+BATCHES = (8, 32)
 BATCH = BATCHES[-1]
 # The misfit a well-specified packet shows on average: above it, the reported radius widens with sqrt(misfit / E0)
 # (wi2sar.doa.consistency). Chosen on the forest trial's training seeds 100..119 (design/mission_study.py choose:
@@ -139,25 +141,34 @@ class Estimation:
         self._dirs = np.asarray(finder.table.dirs, float)
 
     def warm_up(self) -> None:
-        """Compile the batched estimator (each padded size) and one fusion step before the clock runs."""
+        """Compile the batched estimator and the fusion step (each padded size) before the clock runs."""
+        from wi2sar.doa.estimator import Packet
+        from wi2sar.doa.finder import Track
+
         rss = np.linspace(-85.0, -60.0, self.df.layout.n)
         for b in BATCHES:
-            self.df.estimate_batch(np.tile(rss, (b, 1)))
+            _, pk = self.df.estimate_batch(np.tile(rss, (b, 1)))
+        ll, nh = (np.asarray(x) for x in pk)
         tr = self.df.track(self.ground_down_m)
-        tr.add(rss, np.eye(3), np.array([0.0, 0.0, -30.0]), 0.0)
+        for k in Track.PAD:
+            tr.add_packets(Packet(np.resize(ll, (k, ll.shape[1])), np.resize(nh, k)),
+                           np.broadcast_to(np.eye(3), (k, 3, 3)), np.tile([0.0, 0.0, -30.0], (k, 1)), float(k))
 
     def update(self, snapshots: list, pose_at: PoseAt, listening: np.ndarray | None = None) -> list[Evidence]:
-        """Estimate and fuse ``snapshots`` (objects with ``t_s``, ``ta``, ``rss_dbm``); a snapshot with no pose at
-        its time (before the first attitude) is skipped. ``listening`` (n_antennas,) bool: the antennas whose NIC
-        is delivering frames (None: all). Returns the evidence of each estimated snapshot (in the order estimated:
-        by capture time), also of those no antenna heard (fused as nothing)."""
+        """Estimate and fuse ``snapshots`` (objects with ``t_s``, ``ta``, ``rss_dbm``; or (snapshot, listening)
+        pairs, each with the antennas listening when it was taken); a snapshot with no pose at its time (before the
+        first attitude) is skipped. ``listening`` (n_antennas,) bool: the antennas whose NIC is delivering frames
+        (None: all), for the snapshots that come without their own. Returns the evidence of each estimated snapshot
+        (in the order estimated: by capture time), also of those no antenna heard (fused as nothing)."""
         n = self.df.layout.n
         lis = np.ones(n, bool) if listening is None else np.asarray(listening, bool)
         rows = []
         for s in snapshots:
+            s, own = s if isinstance(s, tuple) else (s, None)
             pose = pose_at(float(s.t_s))
             if pose is not None:
-                rows.append((s, pose[0], pose[1], lis & ~np.isfinite(np.asarray(s.rss_dbm, float))))
+                heard = np.isfinite(np.asarray(s.rss_dbm, float))
+                rows.append((s, pose[0], pose[1], (lis if own is None else np.asarray(own, bool)) & ~heard))
         return self.update_posed(rows)
 
     def update_posed(self, rows: list) -> list[Evidence]:

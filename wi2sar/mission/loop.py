@@ -9,9 +9,11 @@
 
 One clock, the vehicle's (the autopilot's time_boot_ms on an external autopilot, the lock-step simulation's on the
 built-in vehicle): every ``tick_s`` the source delivers what the NICs received with the drone where it truly is,
-the pipeline turns it into proofs and snapshots, estimation fuses them with the attitude and position the autopilot
-reported at each snapshot's capture time, and once per ``decide_s`` the guide decides from the beliefs and the
-report. Nothing in the decision path reads simulation truth; truth is only used afterwards, to score.
+the pipeline turns it into proofs and snapshots; once per ``decide_s`` estimation fuses the snapshots selected since
+the last decision (each with the attitude and position the autopilot reported at its own capture time, and the NICs
+that were listening when it was taken) and the guide decides from the beliefs and the report -- the beliefs are read
+nowhere else, so one batched estimate and one fusion step per target replace one per tick. Nothing in the decision
+path reads simulation truth; truth is only used afterwards, to score.
 """
 
 from __future__ import annotations
@@ -85,7 +87,7 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
     """Fly one mission; returns the JSON-able result (see ``wi2sar mission --help``).
 
     The parts are built first (:func:`_build`), then flown (:func:`_fly`). A fully simulated mission (built-in
-    vehicle and radio world) flies pinned to one CPU (:mod:`wi2sar.mission.cpu`; ``cpu`` in the result), after its
+    vehicle and radio world) flies pinned to one CPU (:mod:`wi2sar.cpu`; ``cpu`` in the result), after its
     world's tables and the jitted programs were built on all of them; the previous affinity is restored afterwards.
     ``limits``: the onboard ``[limits]`` (:class:`wi2sar.runtime.onboard.Limits`), honoured and set on the
     autopilot. ``vehicle``: "sim" = the built-in vehicle, lock-step, homed at the plan's first waypoint; else a
@@ -95,7 +97,7 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
     live monitor capture + hostapd, or recorded per-NIC pcapng) -- everything after the frame bytes is the same.
     ``settings``: :class:`wi2sar.runtime.onboard.RuntimeSettings` (aggregation timeout, ring sizes; default: the
     source's, else the defaults)."""
-    from wi2sar.mission import cpu
+    from wi2sar import cpu
 
     parts = _build(sc, out_dir, seed, vehicle, tick_s, decide_s, radio, settings)
     token = cpu.pin() if vehicle == "sim" and radio is None else None
@@ -265,6 +267,7 @@ def _fly(parts: _Parts, vehicle: str, speed: float | None, progress: bool, tick_
     gc_threshold = gc.get_threshold()
     gc.set_threshold(max(gc_threshold[0], 20_000), *gc_threshold[1:])  # frames and messages are short-lived
     end_reason, world_end, next_decide, counters = "duration", 0.0, 0.0, defaultdict(int)
+    pending: list = []  # (snapshot, listening antennas) selected since the last estimation
     bar = _bar(progress, sc)
     try:
         while True:  # --- the loop: the clock, and the parts in the paper's order
@@ -292,17 +295,21 @@ def _fly(parts: _Parts, vehicle: str, speed: float | None, progress: bool, tick_
             rep = veh.reported()
             if rep.pos_ned is not None:
                 poses.add(rel_t, rep.pos_ned)
-            snaps = _select(ev.snapshots, tracks, guide, explore_rate_hz, counters)
-            for e in estimation.update(snaps, poses.pose_at, pipeline.listening()):
-                tracks[e.target].snapshots += e.heard > 0
-                rec.snapshot(e.t_s, ta=mac_str(e.target), fused_t_s=rel_t, t_exact=e.t_s,
-                             rss_dbm=[None if v != v else float(v) for v in e.rss_dbm], heard=e.heard,
-                             censored=np.flatnonzero(e.censored).tolist(),
-                             u_world=np.round(e.u_world, 5).tolist(), quality=round(e.quality, 4),
-                             rotation=e.rotation.ravel().tolist(), pos_ned=e.pos_ned.tolist())
+            listening = pipeline.listening()
+            pending += ((s, listening) for s in _select(ev.snapshots, tracks, guide, explore_rate_hz, counters))
+            due = rel_t >= next_decide
+            if due and pending:  # estimation at the decisions' cadence: the beliefs are read only there
+                for e in estimation.update(pending, poses.pose_at):
+                    tracks[e.target].snapshots += e.heard > 0
+                    rec.snapshot(e.t_s, ta=mac_str(e.target), fused_t_s=rel_t, t_exact=e.t_s,
+                                 rss_dbm=[None if v != v else float(v) for v in e.rss_dbm], heard=e.heard,
+                                 censored=np.flatnonzero(e.censored).tolist(),
+                                 u_world=np.round(e.u_world, 5).tolist(), quality=round(e.quality, 4),
+                                 rotation=e.rotation.ravel().tolist(), pos_ned=e.pos_ned.tolist())
+                pending = []
             tw = timer.add("estimator + fusion", tw)
             ok = health.vehicle(rel_t, veh)
-            if rel_t >= next_decide and rep.pos_ned is not None and ok:  # --- decisions, from reports and beliefs
+            if due and rep.pos_ned is not None and ok:  # --- decisions, from reports and beliefs
                 next_decide = rel_t + decide_s
                 why = guide.decide(rel_t, rep)
                 if why is not None:

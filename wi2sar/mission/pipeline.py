@@ -62,14 +62,20 @@ class FramePipeline:
         self._malformed_reported = 0
         self._antennas = nmap.antenna_positions(layout)  # nic -> {chain: antenna index}
         self._n = layout.n
+        self._listening: tuple[frozenset, np.ndarray] | None = None
 
     def listening(self) -> np.ndarray:
-        """(n_antennas,) bool: the antennas of the NICs that are delivering frames (not reported silent)."""
-        out = np.zeros(self._n, bool)
-        for nic, chains in self._antennas.items():
-            if nic not in self.nic_silent:
-                out[list(chains.values())] = True
-        return out
+        """(n_antennas,) bool: the antennas of the NICs that are delivering frames (not reported silent); the same
+        array until that changes (read it, do not write it)."""
+        key = frozenset(self.nic_silent)
+        if self._listening is None or self._listening[0] != key:
+            out = np.zeros(self._n, bool)
+            for nic, chains in self._antennas.items():
+                if nic not in self.nic_silent:
+                    out[list(chains.values())] = True
+            out.flags.writeable = False
+            self._listening = (key, out)
+        return self._listening[1]
 
     @property
     def proven(self) -> set[bytes]:

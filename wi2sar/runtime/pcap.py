@@ -331,10 +331,11 @@ class PcapngWriter:
 
     def flush(self) -> None:
         if self._buf and self.fd >= 0:
-            view = memoryview(self._buf)
-            while view:
-                view = view[os.write(self.fd, view):]
-            view.release()
+            off = 0
+            with memoryview(self._buf) as view:  # every view released before the buffer shrinks
+                while off < len(view):
+                    with view[off:] as part:
+                        off += os.write(self.fd, part)
             self._buf.clear()
 
     def close(self) -> None:

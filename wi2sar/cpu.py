@@ -1,4 +1,5 @@
-"""One CPU for a simulated mission: the lock-step loop, its MAVLink vehicle and XLA's threads on the same core.
+"""The process's CPUs: one CPU for a simulated mission (the lock-step loop, its MAVLink vehicle and XLA's threads on
+the same core), and one CPU while JAX starts its client (:func:`wi2sar.doa.finder.flight_client`).
 
 The simulated mission is one serial loop that hands many small XLA programs (estimator, fusion) to XLA's
 worker threads and waits for each. On this 2-vCPU VM a handoff to a thread on the other, idle vCPU costs more
