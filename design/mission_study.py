@@ -423,8 +423,8 @@ def _md_gaps(rep: dict) -> list[str]:
     n_loc, n_ph = (gu.get("phones_located") or [0, 0])[:2]
     fo = rep.get("forest_unseen") or {}
     forest_lost = (f"; the gate also costs the forest trial {fo['runs'] - fo['located']} of its {fo['runs']} victims "
-                   "(unseen seed 15: the packets' misfit 5.9-9.1 under the canopy, refused on six approaches, each "
-                   "ended after two laps of the orbit with radius90 2.7-5.1 m)"
+                   "(unseen seed 15: the packets' misfit 6.3-7.2 under the canopy, refused on six approaches, each "
+                   "ended after two laps of the orbit with radius90 4.5-8.3 m)"
                    if fo and fo["located"] < fo["runs"] else "")
     if fl and fl["over_100_m"]:
         far = (f"{len(fl['over_100_m'])} of the {fl['located']} located phones "
