@@ -460,7 +460,7 @@ def _md_gaps(rep: dict) -> list[str]:
             "- The simulated world's tail is worse than the flights': simulated copies of the flight rows are "
             "ambiguous far more often (table below) although their median PR and residual spread match. The mission "
             "figures above are pessimistic in that sense.",
-            "- Speed: see `wi2sar bench mission` (38-50x real time with startup for the 15-min large area on a 2-core "
+            "- Speed: see `wi2sar bench mission` (39-58x real time with startup for the 15-min large area on a 2-core "
             "VM; the target is 100x).", ""]
     return out
 

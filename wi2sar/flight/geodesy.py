@@ -112,7 +112,7 @@ class AttitudeBuffer:
         self.maxlen = maxlen
         self._t: deque[int] = deque()
         self._r: deque[tuple] = deque()  # ('q', wxyz) or ('e', (roll, pitch, yaw)); rotation on demand
-        self._q: deque[np.ndarray] = deque()  # each sample as a unit quaternion (w, x, y, z), for interpolation
+        self._q: deque[np.ndarray | None] = deque()  # each sample's unit quaternion (w, x, y, z), once interpolated
 
     def __len__(self) -> int:
         return len(self._t)
@@ -132,16 +132,16 @@ class AttitudeBuffer:
             if self._t and t == self._t[-1]:
                 if sample[0] == "q" or self._r[-1][0] == "e":  # same instant: prefer the quaternion
                     self._r[-1] = sample
-                    self._q[-1] = self._quaternion(sample)
+                    self._q[-1] = None
                 return
             self._t.append(t)
             self._r.append(sample)
-            self._q.append(self._quaternion(sample))
+            self._q.append(None)
         else:
             i = bisect.bisect_left(self._t, t)
             self._t.insert(i, t)
             self._r.insert(i, sample)
-            self._q.insert(i, self._quaternion(sample))
+            self._q.insert(i, None)
         while len(self._t) > self.maxlen:
             self._t.popleft()
             self._r.popleft()
@@ -154,9 +154,12 @@ class AttitudeBuffer:
             return np.asarray(frames.rotation_from_quaternion(np.asarray(v, float)))
         return np.asarray(frames.rotation_from_euler(*v))
 
-    @classmethod
-    def _quaternion(cls, sample: tuple) -> np.ndarray:
-        return np.asarray(frames.quaternion_from_rotation(cls._rotation(sample)), float)
+    def _quaternion(self, i: int) -> np.ndarray:
+        """Sample i's quaternion, computed on its first interpolation (not for every ATTITUDE received)."""
+        q = self._q[i]
+        if q is None:
+            q = self._q[i] = np.asarray(frames.quaternion_from_rotation(self._rotation(self._r[i])), float)
+        return q
 
     def nearest(self, time_boot_ms: int) -> tuple[int, np.ndarray] | None:
         """(|dt| in ms, body->NED rotation (3, 3)) of the sample nearest in time, or None when empty."""
@@ -185,7 +188,7 @@ class AttitudeBuffer:
         t0, t1 = self._t[i - 1], self._t[i]
         if t1 - t0 > 2 * max_gap_ms:
             return None
-        q0, q1 = self._q[i - 1], self._q[i]
+        q0, q1 = self._quaternion(i - 1), self._quaternion(i)
         f = (t - t0) / max(t1 - t0, 1e-9)
         q = (1.0 - f) * q0 + (f if float(q0 @ q1) >= 0.0 else -f) * q1
         return np.asarray(frames.rotation_from_quaternion(q / math.sqrt(float(q @ q))))
