@@ -310,3 +310,22 @@ def test_a_random_direction_estimator_does_not_report_a_confident_position(tmp_p
         assert t["radius90_m"] > 15.0, t
     out = [json.loads(x) for x in (tmp_path / "rand" / "mission.jsonl").read_text().splitlines()]
     assert out[-1]["event"] == "end"
+
+
+def test_the_snapshots_after_the_last_decision_are_logged_too(tmp_path, root):
+    """Estimation runs at the decisions' cadence; a mission that ends between two decisions still estimates and
+    logs the snapshots selected since the last one (nothing captured is lost)."""
+    import dataclasses
+
+    from wi2sar.mission.loop import run_mission
+    from wi2sar.sim.scenario import load_scenario
+
+    sc = load_scenario(root / "design" / "scenarios" / "paper-forest-trial.toml")
+    sc = dataclasses.replace(sc, meta=dataclasses.replace(sc.meta, duration_s=40.5))
+    res = run_mission(sc, tmp_path / "m", seed=0, progress=False, write_pictures=False, decide_s=3.0)
+    assert res["end"] == "duration" and res["targets"][0]["proven"]
+    snaps = [json.loads(x) for x in (tmp_path / "m" / "snapshots.jsonl").read_text().splitlines()]
+    decs = [json.loads(x) for x in (tmp_path / "m" / "decisions.jsonl").read_text().splitlines()]
+    last = max(d["t_s"] for d in decs)
+    after = [s for s in snaps if s["fused_t_s"] > last + 1e-6]
+    assert after and all(last - 1.0 < s["t_exact"] <= res["sim_seconds"] for s in after)

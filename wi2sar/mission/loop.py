@@ -242,7 +242,6 @@ def _fly(parts: _Parts, vehicle: str, speed: float | None, progress: bool, tick_
     from wi2sar.mission.guide import MissionGuide
     from wi2sar.mission.score import RangeWatch
     from wi2sar.mission.targets import Track
-    from wi2sar.runtime.frame import mac_str
     from wi2sar.sim.channel import working_range_m
     from wi2sar.sim.world import Pose
 
@@ -299,13 +298,7 @@ def _fly(parts: _Parts, vehicle: str, speed: float | None, progress: bool, tick_
             pending += ((s, listening) for s in _select(ev.snapshots, tracks, guide, explore_rate_hz, counters))
             due = rel_t >= next_decide
             if due and pending:  # estimation at the decisions' cadence: the beliefs are read only there
-                for e in estimation.update(pending, poses.pose_at):
-                    tracks[e.target].snapshots += e.heard > 0
-                    rec.snapshot(e.t_s, ta=mac_str(e.target), fused_t_s=rel_t, t_exact=e.t_s,
-                                 rss_dbm=[None if v != v else float(v) for v in e.rss_dbm], heard=e.heard,
-                                 censored=np.flatnonzero(e.censored).tolist(),
-                                 u_world=np.round(e.u_world, 5).tolist(), quality=round(e.quality, 4),
-                                 rotation=e.rotation.ravel().tolist(), pos_ned=e.pos_ned.tolist())
+                _estimate(estimation, pending, poses, tracks, rec, rel_t)
                 pending = []
             tw = timer.add("estimator + fusion", tw)
             ok = health.vehicle(rel_t, veh)
@@ -324,6 +317,8 @@ def _fly(parts: _Parts, vehicle: str, speed: float | None, progress: bool, tick_
                     time.sleep(lag)
             if bar is not None and int(rel_t) > bar.n:
                 bar.update(int(rel_t) - bar.n)
+        if pending:  # the snapshots since the last decision are logged too (they decide nothing now)
+            _estimate(estimation, pending, poses, tracks, rec, veh.now() - t0)
     finally:
         gc.unfreeze()
         gc.set_threshold(*gc_threshold)
@@ -398,6 +393,18 @@ def _hostapd(source, rec, t_s: float) -> list:
     for _, ev in events:
         rec.event("hostapd", t_s, name=ev.name, mac=ev.mac)
     return events
+
+
+def _estimate(estimation, pending: list, poses, tracks: dict, rec, t_s: float) -> None:
+    """Estimate and fuse the (snapshot, listening) pairs ``pending`` at mission time ``t_s``; log each snapshot."""
+    from wi2sar.runtime.frame import mac_str
+
+    for e in estimation.update(pending, poses.pose_at):
+        tracks[e.target].snapshots += e.heard > 0
+        rec.snapshot(e.t_s, ta=mac_str(e.target), fused_t_s=t_s, t_exact=e.t_s,
+                     rss_dbm=[None if v != v else float(v) for v in e.rss_dbm], heard=e.heard,
+                     censored=np.flatnonzero(e.censored).tolist(), u_world=np.round(e.u_world, 5).tolist(),
+                     quality=round(e.quality, 4), rotation=e.rotation.ravel().tolist(), pos_ned=e.pos_ned.tolist())
 
 
 def _select(snaps, tracks, guide, explore_rate_hz: float, counters) -> list:
