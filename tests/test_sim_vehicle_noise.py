@@ -12,10 +12,11 @@ from vehicle_double import VehicleDouble, airborne
 
 from wi2sar.errors import UserError
 from wi2sar.flight.geodesy import LocalFrame
+from wi2sar.frames import rotation_from_euler
 from wi2sar.mission.vehicles import sim_vehicle_params
 from wi2sar.sim.mavlink_server import VehicleServer
 from wi2sar.sim.scenario import Drone, parse_scenario
-from wi2sar.sim.vehicle import SimVehicle, VehicleParams, _rotation_from_euler
+from wi2sar.sim.vehicle import SimVehicle, VehicleParams
 
 HOME = (47.3977, 8.5456, 488.0)
 
@@ -72,7 +73,7 @@ def test_every_message_carries_the_same_error_and_the_truth_stays_true():
         assert np.linalg.norm(ned_l - v.pos) > 0.1  # reported != truth ...
         np.testing.assert_allclose(v.truth().pos_ned_m, v.pos)  # ... and the truth (the radio world's) is true
         a, q = srv._message(30), srv._message(31)
-        R_e = _rotation_from_euler(a.roll, a.pitch, a.yaw)
+        R_e = rotation_from_euler(a.roll, a.pitch, a.yaw)
         w, x, y, z = q.q1, q.q2, q.q3, q.q4
         R_q = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
                         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],

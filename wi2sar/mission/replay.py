@@ -79,7 +79,7 @@ def replay(out_dir: str | Path) -> dict:
     estimation = Estimation(DirectionFinder(template, layout, mount_rotation=mount), ground, start.get("floor_dbm"))
     gp = GuidanceParams(**{k: math.inf if v is None and k in ("max_misfit", "max_orbit_laps") else v  # JSON has no inf
                            for k, v in start["guide"].items()})
-    by_tick = defaultdict(list)  # the loop's own ticks: same rows, same order -> the same batches and fusion
+    by_tick = defaultdict(list)  # the loop's own estimation batches (one per decision): same rows, same order
     for s in snaps:
         by_tick[s["fused_t_s"]].append(_Snap(s))
     ticks = sorted(by_tick)

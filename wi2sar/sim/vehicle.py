@@ -17,6 +17,7 @@ from typing import NamedTuple
 import numpy as np
 
 from wi2sar.flight.geodesy import LocalFrame
+from wi2sar.frames import rotation_from_euler
 
 G_MS2 = 9.80665
 
@@ -639,7 +640,7 @@ class SimVehicle:
         if not self.att_sd.any():
             return self.R
         r, p, y = self.euler()
-        return _rotation_from_euler(r + float(self.att_err[0]), p + float(self.att_err[1]), y + float(self.att_err[2]))
+        return rotation_from_euler(r + float(self.att_err[0]), p + float(self.att_err[1]), y + float(self.att_err[2]))
 
     def reported_euler(self) -> tuple[float, float, float]:
         """(roll, pitch, yaw rad) the autopilot reports (ATTITUDE; the same error as reported_quaternion)."""
@@ -675,15 +676,6 @@ def _euler(R: np.ndarray) -> tuple[float, float, float]:
     pitch = -math.asin(max(-1.0, min(1.0, R[2, 0])))
     yaw = math.atan2(R[1, 0], R[0, 0]) % (2 * math.pi)
     return roll, pitch, yaw
-
-
-def _rotation_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """(3, 3) body -> NED rotation of ZYX Euler angles (rad)."""
-    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
 
 
 def _rotation_from_thrust(thrust_ned: np.ndarray, yaw_rad: float) -> np.ndarray:
