@@ -141,3 +141,17 @@ def test_single_mode_takes_its_beam_from_the_template_given(ae, tmp_path, capsys
     moved = np.abs((outs["measured"] - outs["model"] + 180) % 360 - 180)
     assert np.nanmedian(moved) > 0.5  # another beam, other directions
 
+
+
+def test_one_flight_replays_as_the_contract_writes_it(ae, tmp_path, capsys):
+    """`wi2sar replay FLIGHT.csv --mode single --out rows.csv --json` with no --noise: a single flight has no two
+    halves to cross-validate on, so the shipped noise fit is used and named; asking for cv there is one line."""
+    flight = ae / "data/fig12_trajectory/fig12c_full_wi2sar_trial.csv"
+    assert main(["replay", str(flight), "--mode", "single", "--out", str(tmp_path / "rows.csv"), "--json"]) == 0
+    cap = capsys.readouterr()
+    d = json.loads(cap.out)
+    assert d["noise"] == "default" and d["rows"] == 1112 and "--noise default" in cap.err
+    assert (tmp_path / "rows.csv").stat().st_size > 0
+    assert main(["replay", str(flight), "--mode", "single", "--noise", "cv", "--json"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "cross-validated noise needs at least two collections" in err[-1]

@@ -22,8 +22,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mode", default="fused", choices=("single", "fused", "authors"),
                    help="single: the flight estimator per packet; fused: each target's packets through the causal "
                    "ground-plane fusion (default); authors: the authors' algorithm per packet, no smoothing")
-    p.add_argument("--noise", default="cv", help="noise model JSON, 'default' (the shipped fit on the authors' "
-                   "flight subset), or 'cv' (default: fitted on the other half of the collections)")
+    p.add_argument("--noise", default=None, help="noise model JSON, 'default' (the shipped fit on the authors' "
+                   "flight subset), or 'cv' (fitted on the other half of the collections); unset: 'cv' where the "
+                   "flight file holds collections for both halves, else 'default' (one flight)")
     p.add_argument("--out", help="per-row CSV to write")
     p.add_argument("--report", help="directory for tables and PR CDF plots")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
@@ -36,7 +37,7 @@ def _run(args: argparse.Namespace) -> int:
     from wi2sar.array.layout import load_layout
     from wi2sar.doa import noise as noise_mod
     from wi2sar.doa.flightlog import read_flightlog
-    from wi2sar.doa.replay import replay, summarize, write_rows
+    from wi2sar.doa.replay import cross_validates, replay, summarize, write_rows
     from wi2sar.template.format import load_template
 
     layouts = [load_layout(args.layout)] if args.layout else None
@@ -45,7 +46,10 @@ def _run(args: argparse.Namespace) -> int:
           file=sys.stderr)
     tpl_path = args.template or str(resources.template_path("wifi-5g-15cm-measured"))
     template = load_template(tpl_path) if args.mode != "authors" else None
-    if args.noise == "cv":
+    if args.noise is None and args.mode != "authors":
+        args.noise = "cv" if cross_validates(log) else "default"
+        print(f"replay: --noise {args.noise}", file=sys.stderr)
+    if args.noise in (None, "cv"):
         noise = "cv"
     elif args.noise == "default":
         noise = noise_mod.load_noise()

@@ -57,6 +57,12 @@ def split_collections(log: FlightLog) -> dict:
     return fold
 
 
+def cross_validates(log: FlightLog) -> bool:
+    """Does ``log`` hold collections for both halves of noise "cv" (:func:`split_collections`)?"""
+    f = split_collections(log)
+    return len({f[c] for c in log.collection_id.tolist()}) >= 2
+
+
 def default_template():
     from wi2sar.template.format import load_template
 
@@ -162,10 +168,10 @@ def noise_folds(log: FlightLog, noise: NoiseModel | str, template, mount_rotatio
         return [(noise, np.ones(log.rows, bool))]
     if noise != "cv":
         raise UserError(f"noise {noise!r}: expected 'cv' or a NoiseModel")
+    if not cross_validates(log):
+        raise UserError(f"{log.path}: cross-validated noise needs at least two collections; give --noise")
     f = split_collections(log)
     fold = np.array([f[c] for c in log.collection_id])
-    if len(set(fold.tolist())) < 2:
-        raise UserError(f"{log.path}: cross-validated noise needs at least two collections; give --noise")
     g = truth_gains(log, template, mount_rotation)
     return [(fit_noise(log, fold != j, g), fold == j) for j in (0, 1)]
 
