@@ -377,7 +377,11 @@ def _md_choices(rep: dict) -> list[str]:
                        f"{_c(t['error_m'])} | {cov[0]}/{cov[1]} |")
         out += ["", "Nothing else was tuned on the simulator: the fusion's other constants were chosen on real flights "
                 "(design/replay_study.md), the world's on the chamber sweep and the flights' residuals "
-                "(wi2sar/sim/scenario.py `Radio`, `Drone`), and the unseen seeds below chose nothing.", ""]
+                "(wi2sar/sim/scenario.py `Radio`, `Drone`), and the unseen seeds below chose nothing. The four "
+                "choices above were last re-made, in the order look_weight, MISFIT_E0, MAX_MISFIT, MAX_ORBIT_LAPS "
+                "(each with those before it as chosen), after the mission's decisions were put on their `decide_s` "
+                "cadence to the tick (they had come one tick late whenever the ticks' sum fell short of it); "
+                "look_weight moved from 0.5 to 0.25 and MAX_ORBIT_LAPS from 2 to 3, the other two stayed.", ""]
     return out
 
 
@@ -416,6 +420,7 @@ def _md_outcomes(rep: dict) -> list[str]:
 def _md_gaps(rep: dict) -> list[str]:
     """Known gaps, their figures computed from the report."""
     out: list[str] = []
+    from wi2sar.doa.fusion import DEFAULT_FUSION
     from wi2sar.mission.guide import MAX_GUIDE_S, MAX_ORBIT_LAPS
 
     fl = rep.get("large_area_guided_far") or {}
@@ -423,8 +428,8 @@ def _md_gaps(rep: dict) -> list[str]:
     n_loc, n_ph = (gu.get("phones_located") or [0, 0])[:2]
     fo = rep.get("forest_unseen") or {}
     forest_lost = (f"; the gate also costs the forest trial {fo['runs'] - fo['located']} of its {fo['runs']} victims "
-                   "(unseen seed 15: the packets' misfit 6.3-7.2 under the canopy, refused on six approaches, each "
-                   "ended after two laps of the orbit with radius90 4.5-8.3 m)"
+                   "(unseen seed 15: the packets' misfit 5.7-7.0 under the canopy, refused on four approaches, each "
+                   "ended after three laps of the orbit with radius90 3.5-6.9 m)"
                    if fo and fo["located"] < fo["runs"] else "")
     if fl and fl["over_100_m"]:
         far = (f"{len(fl['over_100_m'])} of the {fl['located']} located phones "
@@ -437,8 +442,9 @@ def _md_gaps(rep: dict) -> list[str]:
             "- A phone heard only from far away and low (depression under ~15 deg, e.g. 250-330 m off at 30 m) gives "
             "packets with little direction information and a systematic error: the array's looks are all >= 30 deg "
             "below the horizon and the lens's back lobe is only 12 dB down, so even without noise a direction 5 deg "
-            "down and one ~130 deg away differ by ~0.5 nats (the measured template). The fusion keeps half the look "
-            "prior in each packet (`look_weight`, above), and the estimator profiles out the received level, so a "
+            "down and one ~130 deg away differ by ~0.5 nats (the measured template). The fusion keeps "
+            f"{DEFAULT_FUSION.look_weight:g} of the look prior in each packet (`look_weight`, above), and the "
+            "estimator profiles out the received level, so a "
             "faint packet heard on 1-3 antennas from 300 m fits a steep direction to a nearby cell as well as the "
             "true shallow one: the fusion can pin such a phone under the drone. Its packets then contradict the "
             "pinned position (misfit 5-14 nats, against about 1 for a phone located right), so "
@@ -460,7 +466,7 @@ def _md_gaps(rep: dict) -> list[str]:
             "- The simulated world's tail is worse than the flights': simulated copies of the flight rows are "
             "ambiguous far more often (table below) although their median PR and residual spread match. The mission "
             "figures above are pessimistic in that sense.",
-            "- Speed: see `wi2sar bench mission` (39-58x real time with startup for the 15-min large area on a 2-core "
+            "- Speed: see `wi2sar bench mission` (38-51x real time with startup for the 15-min large area on a 2-core "
             "VM; the target is 100x).", ""]
     return out
 

@@ -209,6 +209,29 @@ def test_regrid_keeps_the_posterior():
     np.testing.assert_allclose(np.asarray(s0.mean_ne), mu, atol=0.05)
 
 
+def test_regrid_is_bilinear_resampling_as_scipy_reads_it():
+    """The grid move's resampling (separable hat-function products) against scipy's linear interpolation of the
+    same probabilities at the new cells' centres, zooming in, out and re-centring; cells the old grid did not
+    cover get its smallest probability."""
+    from scipy.interpolate import RegularGridInterpolator
+
+    size = 49
+    rng = np.random.default_rng(3)
+    lp = rng.normal(0.0, 2.0, (size, size))
+    st = fusion.FusionState(jnp.asarray(lp - np.log(np.exp(lp).sum())), jnp.asarray([40.0, -15.0]),
+                            jnp.asarray(5.0), jnp.asarray(0.0), jnp.asarray(0.0), jnp.asarray(0))
+    k = (np.arange(size) - size // 2) * 5.0
+    p = np.exp(np.asarray(st.logp, float))
+    read = RegularGridInterpolator((40.0 + k, -15.0 + k), p, bounds_error=False, fill_value=p.min())
+    for center, cell in (([52.0, -3.5], 2.5), ([10.3, 30.7], 10.0), ([47.3, -21.9], 5.0)):
+        new = fusion.regrid(st, jnp.asarray(center), cell)
+        kn = (np.arange(size) - size // 2) * cell
+        q = read(np.stack(np.meshgrid(center[0] + kn, center[1] + kn, indexing="ij"), axis=-1))
+        np.testing.assert_allclose(np.exp(np.asarray(new.logp, float)), q / q.sum(), rtol=1e-4, atol=1e-9)
+        np.testing.assert_allclose(np.asarray(new.center_ne), center)
+        assert float(new.cell_m) == cell
+
+
 def test_diffusion_lets_a_walking_target_spread():
     size = 81
     st = fusion.FusionState(jnp.zeros((size, size)), jnp.zeros(2), jnp.asarray(2.0), jnp.asarray(0.0),

@@ -178,8 +178,10 @@ def test_guide_contradicted_by_its_packets_gives_up_and_starts_the_track_over():
     restart = [e for e in g.rec.events if e[0] == "restart"]
     assert len(restart) == 1 and "misfit 8.00 > 3" in restart[0][2]["what"]
     lost = [e for e in g.rec.events if e[0] == "phase" and "lost" in e[2].get("why", "")]
-    # given up after MAX_ORBIT_LAPS laps of the orbit (2 at 2 m/s on 12 m: ~75 s), long before MAX_GUIDE_S
-    assert lost and "circled the mean 2.0 times, not located" in lost[0][2]["why"] and lost[0][1] < 150.0, lost
+    # given up after MAX_ORBIT_LAPS laps of the orbit (3 at 2 m/s on 12 m: ~113 s), long before MAX_GUIDE_S
+    laps = g.params.max_orbit_laps
+    assert lost and f"circled the mean {laps:.1f} times, not located" in lost[0][2]["why"], lost
+    assert lost[0][1] < 60.0 + laps * 2 * math.pi * 12.0 / 2.0, lost
 
 
 def test_estimation_turns_each_snapshot_with_the_pose_at_its_own_capture_time(root):
@@ -313,8 +315,9 @@ def test_a_random_direction_estimator_does_not_report_a_confident_position(tmp_p
 
 
 def test_the_snapshots_after_the_last_decision_are_logged_too(tmp_path, root):
-    """Estimation runs at the decisions' cadence; a mission that ends between two decisions still estimates and
-    logs the snapshots selected since the last one (nothing captured is lost)."""
+    """Estimation runs at the decisions' cadence, which is ``decide_s`` to the tick (not one tick late whenever the
+    sum of the ticks falls short of it); a mission that ends between two decisions still estimates and logs the
+    snapshots selected since the last one (nothing captured is lost)."""
     import dataclasses
 
     from wi2sar.mission.loop import run_mission
@@ -326,6 +329,8 @@ def test_the_snapshots_after_the_last_decision_are_logged_too(tmp_path, root):
     assert res["end"] == "duration" and res["targets"][0]["proven"]
     snaps = [json.loads(x) for x in (tmp_path / "m" / "snapshots.jsonl").read_text().splitlines()]
     decs = [json.loads(x) for x in (tmp_path / "m" / "decisions.jsonl").read_text().splitlines()]
-    last = max(d["t_s"] for d in decs)
+    times = sorted({d["t_s"] for d in decs})
+    assert len(times) >= 10 and np.allclose(np.diff(times), 3.0, atol=1e-6), np.diff(times)
+    last = times[-1]
     after = [s for s in snaps if s["fused_t_s"] > last + 1e-6]
     assert after and all(last - 1.0 < s["t_exact"] <= res["sim_seconds"] for s in after)

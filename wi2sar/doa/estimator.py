@@ -10,7 +10,7 @@ scale sigma_i. c is profiled out (its weighted least-squares value for every u),
 w_i = 1/sigma_i^2 over the observed antennas; a reading at or below the receiver floor is censored ("weaker than
 the floor"): z_j = (floor - c(u) - g_j(u) - b_j) / sigma_j, and the penalty is the Gaussian tail of the Tobit
 term log Phi(z) (on the flights: the same answers as the exact Tobit and Student-t likelihood, 0.965 vs 0.965
-median PR, design/replay_study.md). A missing antenna adds nothing. The Gaussian part is two matrix products
+median PR, design/replay_study.md). A missing antenna adds nothing. The Gaussian part is three matrix products
 against precomputed gain tables, so a batch costs a few BLAS calls.
 
 Priors: the world-frame depression of u (a histogram fitted on training flights, :mod:`wi2sar.doa.noise`; below
@@ -78,16 +78,16 @@ class Beam(NamedTuple):
 class Table(NamedTuple):
     """Everything the jitted estimator needs, as a pytree (a new table is not a recompile).
 
-    dirs: (G, 3) body grid; gains: (G, N) dB (template + offsets b); gains_w: (N, 2G) [g^T, (g^2)^T], which turns
-    weights w (B, N) into [sum w g, sum w g^2] in one matmul; gains_r: (N, G) g^T, which turns w r into sum w r g;
+    dirs: (G, 3) body grid; gains: (G, N) dB (template + offsets b); gains_r: (N, G) g^T, which turns weights w
+    (B, N) into sum w g and w r into sum w r g; gains_hsq: (N, G) (g^2)^T / 2, which turns w into sum w g^2 / 2;
     look: (N, 3) body look directions; inv_var: (N,) 1/sigma^2; inv_sigma: (N,);
     prior_logp: (B,) log prior of the world depression at prior_el0_deg + k * prior_step_deg (piecewise linear);
     neigh: the grid's interpolation table (fusion); beam: continuous gains at any direction."""
 
     dirs: jax.Array
     gains: jax.Array
-    gains_w: jax.Array
     gains_r: jax.Array
+    gains_hsq: jax.Array
     look: jax.Array
     inv_var: jax.Array
     inv_sigma: jax.Array
@@ -164,7 +164,7 @@ def make_table(beam: Beam, sigma_db: np.ndarray, offsets_db: np.ndarray, prior_b
     if bins.size > 1 and not np.allclose(np.diff(bins), step):
         raise ValueError("prior bins must be regular")
     sig = np.asarray(sigma_db, float)
-    return Table(dirs, g, jnp.concatenate([g.T, (g * g).T], axis=1), g.T, beam.frames[:, 2],
+    return Table(dirs, g, g.T, 0.5 * (g * g).T, beam.frames[:, 2],
                  jnp.asarray(1.0 / sig ** 2, dtype),
                  jnp.asarray(1.0 / sig, dtype), jnp.asarray(np.asarray(prior_logp, float), dtype),
                  jnp.asarray(bins[0], dtype), jnp.asarray(step, dtype), neighbour_table(dirs_np, dtype=dtype), beam)
@@ -184,19 +184,21 @@ def profiled_loglik(w: jax.Array, r: jax.Array, gains_t: jax.Array, n_grid: int)
     are fine) against G candidates whose gains are in gains_t (the (2N, 3G) block matrix of :func:`gain_block`):
     (ll (B, G), level c (B, G))."""
     n = w.shape[-1]
-    return _profiled(w, r, gains_t[:n, :2 * n_grid], gains_t[n:, 2 * n_grid:])
+    return _profiled(w, r, gains_t[n:, 2 * n_grid:], 0.5 * gains_t[:n, n_grid:2 * n_grid])
 
 
-def _profiled(w, r, gains_w, gains_r):
-    """:func:`profiled_loglik` against the tables of :class:`Table` (gains_w (N, 2G), gains_r (N, G))."""
-    n_grid = gains_r.shape[-1]
+def _profiled(w, r, gains_r, gains_hsq):
+    """:func:`profiled_loglik` against the tables of :class:`Table` (gains_r (N, G) g^T, gains_hsq (N, G)
+    (g^2)^T / 2). Three products, each against its own table, and the quadratic form's halves folded into the
+    tables and the (B,) sums: a slice of one product's output, or a constant factor over (B, G), is a (B, G) copy
+    on XLA:CPU (its YNNPACK fusions take neither), 30 % of an 8,192-packet batch."""
     wsum = jnp.maximum(jnp.sum(w, axis=-1), 1e-12)
-    sr, srr = jnp.sum(w * r, axis=-1), jnp.sum(w * r * r, axis=-1)
-    a = w @ gains_w  # (B, 2G): [w.g, w.g^2]
-    sg, sgg = a[:, :n_grid], a[:, n_grid:]
-    srg = (w * r) @ gains_r
+    wr = w * r
+    sr, half_srr = jnp.sum(wr, axis=-1), 0.5 * jnp.sum(wr * r, axis=-1)
+    sg, half_sgg, srg = w @ gains_r, w @ gains_hsq, wr @ gains_r  # (B, G) each
     c = (sr[:, None] - sg) / wsum[:, None]  # the profiled common level
-    return -0.5 * (srr[:, None] - 2.0 * srg + sgg - wsum[:, None] * c * c), c
+    # -1/2 (srr - 2 srg + sgg - wsum c^2)
+    return srg - half_sgg - half_srr[:, None] + (0.5 * wsum)[:, None] * c * c, c
 
 
 def gain_block(gains: jax.Array) -> jax.Array:
@@ -245,7 +247,7 @@ def packets(table: Table, rss_dbm: jax.Array, floor_dbm: jax.Array, spread_db: f
     rbar = jnp.sum(jnp.where(obs, rss_dbm, 0.0), axis=-1) / jnp.maximum(nobs, 1)
     r = jnp.where(obs, rss_dbm - rbar[:, None], 0.0)
     w = jnp.where(obs, table.inv_var, 0.0)
-    ll, c = _profiled(w, r, table.gains_w, table.gains_r)
+    ll, c = _profiled(w, r, table.gains_r, table.gains_hsq)
     fl = jnp.asarray(floor_dbm, ll.dtype) - rbar
     ll = jax.lax.cond(jnp.any(cens), lambda ll: ll + censored_penalty(c, table.gains, fl, cens.astype(ll.dtype),
                                                                       table.inv_sigma), lambda ll: ll, ll)
@@ -254,16 +256,17 @@ def packets(table: Table, rss_dbm: jax.Array, floor_dbm: jax.Array, spread_db: f
     return Packet(ll + look_weight * look, nobs), look
 
 
-def log_prior(table: Table, rot: jax.Array, min_el_deg: float) -> jax.Array:
+def log_prior(table: Table, rot: jax.Array, min_el_deg: float, scale: float = 1.0) -> jax.Array:
     """(B, G) log prior of the grid directions for packets with attitudes rot (B, 3, 3) body -> NED: the fitted
-    world-depression prior, ruled out below ``min_el_deg``."""
+    world-depression prior, ruled out below ``min_el_deg``, times ``scale`` (the posterior's temper, applied to the
+    prior's (B,) bins rather than to its (B, G) values). The prior's linear interpolation between its bins is
+    written as a sum of clipped ramps, p_0 + sum_k (p_(k+1) - p_k) clip(t - k, 0, 1) (t the depression in bins):
+    the same values, vectorised, where a table lookup is two gathers per direction (3x slower on a batch)."""
     el = jnp.degrees(asin(jnp.clip(_dot3(rot[:, 2, :], table.dirs), -1.0, 1.0)))
-    nb = table.prior_logp.shape[0]
-    t = jnp.clip((el - table.prior_el0_deg) / table.prior_step_deg, 0.0, nb - 1.0)
-    i = jnp.clip(jnp.floor(t), 0, max(nb - 2, 0)).astype(jnp.int32)
-    f = t - i
-    lp = table.prior_logp[i] * (1.0 - f) + table.prior_logp[jnp.minimum(i + 1, nb - 1)] * f
-    return jnp.where(el >= min_el_deg, lp, -1e4)
+    p = scale * table.prior_logp
+    t = (el - table.prior_el0_deg) / table.prior_step_deg
+    lp = p[0] + sum((p[k + 1] - p[k]) * jnp.clip(t - k, 0.0, 1.0) for k in range(p.shape[0] - 1))
+    return jnp.where(el >= min_el_deg, lp, -1e4 * scale)
 
 
 def _dot3(a: jax.Array, dirs: jax.Array) -> jax.Array:
@@ -274,7 +277,7 @@ def _dot3(a: jax.Array, dirs: jax.Array) -> jax.Array:
 def posterior_logits(table: Table, evidence: jax.Array, rot: jax.Array, params: Params) -> jax.Array:
     """(B, G) tempered log posterior (unnormalised) of the grid directions from the single-packet evidence (B, G)
     (log-likelihood + the whole look prior)."""
-    return params.temper * (evidence + log_prior(table, rot, params.min_el_deg))
+    return params.temper * evidence + log_prior(table, rot, params.min_el_deg, params.temper)
 
 
 def tempered_mean(logits: jax.Array, dirs: jax.Array) -> tuple[jax.Array, jax.Array]:

@@ -44,12 +44,13 @@ class FusionParams(NamedTuple):
     target per second (0: a phone that lies still); max_gap_s: a gap this long starts over (a target silent for
     minutes may have been moved).
     beta: chosen by design/replay_study.py's inner cross-validation on the authors' whole flight subset (candidates
-    0.15 / 0.3 / 0.5); look_weight: chosen by ``design/mission_study.py choose-look`` on the large-area trial's
-    training seeds (the real flights approach phones from above and cannot tell the candidates apart); the grid
-    sizes are not tuned (10 m cells did as well as 5 m)."""
+    0.15 / 0.3 / 0.5) with look_weight 0.5 (with 0.25 the three tie within 0.2 %: design/replay_study.md);
+    look_weight: chosen by ``design/mission_study.py choose-look`` on the large-area trial's
+    training seeds, with the real flights as a guard (they approach phones from above, where the candidates differ
+    little); the grid sizes are not tuned (10 m cells did as well as 5 m)."""
 
     beta: float = 0.3
-    look_weight: float = 0.5
+    look_weight: float = 0.25
     size: int = 49
     cell_m: float = 10.0
     min_cell_m: float = 1.25
@@ -226,28 +227,23 @@ def update(state: FusionState, neigh: Neighbours, ll, rot, drone_ned, t_s, valid
 
 def _regrid(state: FusionState, center_ne, cell_m) -> FusionState:
     """The posterior resampled (bilinear in probability) on a grid of the same size around ``center_ne`` (2,) with
-    cells ``cell_m`` wide; what the old grid did not cover gets its smallest probability."""
+    cells ``cell_m`` wide; what the old grid did not cover gets its smallest probability. Both grids are aligned
+    north/east, so the bilinear weights are separable: q = H_n p H_e^T, H (S, S) the hat functions
+    max(0, 1 - |t - i|) of each new cell's fractional old index t -- two small matrix products, where four
+    gathers per cell cost twice as much on XLA:CPU."""
     size = state.logp.shape[0]
     dt = state.logp.dtype
-    new_c = jnp.asarray(center_ne, dt) + jnp.asarray(cell_m, dt) * cell_offsets(size, dt)
-    t = (new_c - state.center_ne) / state.cell_m + (size // 2)  # fractional old indices
+    k = jnp.arange(size, dtype=dt) - (size // 2)
+    center_ne, cell_m = jnp.asarray(center_ne, dt), jnp.asarray(cell_m, dt)
+    t = (center_ne[:, None] + cell_m * k - state.center_ne[:, None]) / state.cell_m + (size // 2)  # (2, S) old index
+    hat = jnp.maximum(1.0 - jnp.abs(t[:, :, None] - jnp.arange(size, dtype=dt)), 0.0)  # (2, S new, S old)
     m = jnp.max(state.logp)
     p = jnp.exp(state.logp - m)
-    i0 = jnp.floor(t).astype(jnp.int32)
-    f = t - i0
-    inside = jnp.all((t >= 0) & (t <= size - 1), axis=-1)
-
-    def at(i, j):
-        return p[jnp.clip(i, 0, size - 1), jnp.clip(j, 0, size - 1)]
-
-    q = ((1 - f[..., 0]) * (1 - f[..., 1]) * at(i0[..., 0], i0[..., 1])
-         + f[..., 0] * (1 - f[..., 1]) * at(i0[..., 0] + 1, i0[..., 1])
-         + (1 - f[..., 0]) * f[..., 1] * at(i0[..., 0], i0[..., 1] + 1)
-         + f[..., 0] * f[..., 1] * at(i0[..., 0] + 1, i0[..., 1] + 1))
-    q = jnp.where(inside, q, jnp.min(p))
+    q = hat[0] @ p @ hat[1].T
+    ok = (t >= 0) & (t <= size - 1)
+    q = jnp.where(ok[0][:, None] & ok[1][None, :], q, jnp.min(p))
     lp = jnp.log(jnp.maximum(q, jnp.finfo(dt).tiny)) + m
-    return state._replace(logp=lp - jax.scipy.special.logsumexp(lp), center_ne=jnp.asarray(center_ne, dt),
-                          cell_m=jnp.asarray(cell_m, dt))
+    return state._replace(logp=lp - jax.scipy.special.logsumexp(lp), center_ne=center_ne, cell_m=cell_m)
 
 
 regrid = jit_small_kernels(_regrid)
@@ -312,17 +308,14 @@ def step(state: FusionState, neigh: Neighbours, rows, params: FusionParams = DEF
          ) -> tuple[FusionState, jax.Array]:
     """:func:`update` of the packets in ``rows`` (:func:`packet_rows`), then the grid moved where :func:`next_grid`
     would put it (zoom, re-centre), in one call: (state, packed summary (13,) -- read it with :func:`unpack`) so
-    the caller makes one transfer each way per step."""
+    the caller makes one transfer each way per step. The summary is the updated posterior's, read before the grid
+    moves (resampling it would only smooth it; its cell and packet count are the new state's): a moving step
+    (every sixth to ninth of a forest mission's) then costs the resampling alone, not a second summary."""
     ll, rot, drone_ned, t_s, valid, heard = _split_rows(rows)
     new, fz = _step(state, neigh, ll, rot, drone_ned, t_s, valid, heard, params)
     move, centre, cell = _next_grid(new, fz, params)
-    last = drone_ned[jnp.max(jnp.where(valid, jnp.arange(valid.shape[0]), 0))]
-
-    def moved(st):
-        st2 = _regrid(st, centre, cell)
-        return st2, _pack(st2, summary(st2, last))
-
-    return jax.lax.cond(move, moved, lambda st: (st, _pack(st, fz)), new)
+    new = jax.lax.cond(move, lambda st: _regrid(st, centre, cell), lambda st: st, new)
+    return new, _pack(new, fz)  # the summary read before the resampling (the next step reads the new grid)
 
 
 def next_grid(state: FusionState, fused: Fused, params: FusionParams) -> tuple[np.ndarray, float] | None:

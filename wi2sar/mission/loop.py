@@ -296,7 +296,7 @@ def _fly(parts: _Parts, vehicle: str, speed: float | None, progress: bool, tick_
                 poses.add(rel_t, rep.pos_ned)
             listening = pipeline.listening()
             pending += ((s, listening) for s in _select(ev.snapshots, tracks, guide, explore_rate_hz, counters))
-            due = rel_t >= next_decide
+            due = rel_t >= next_decide - 0.5 * tick_s  # the tick nearest the due time (sums of ticks drift)
             if due and pending:  # estimation at the decisions' cadence: the beliefs are read only there
                 _estimate(estimation, pending, poses, tracks, rec, rel_t)
                 pending = []
