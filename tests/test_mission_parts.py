@@ -324,7 +324,7 @@ def test_the_snapshots_after_the_last_decision_are_logged_too(tmp_path, root):
     from wi2sar.sim.scenario import load_scenario
 
     sc = load_scenario(root / "design" / "scenarios" / "paper-forest-trial.toml")
-    sc = dataclasses.replace(sc, meta=dataclasses.replace(sc.meta, duration_s=40.5))
+    sc = dataclasses.replace(sc, meta=dataclasses.replace(sc.meta, duration_s=41.5))
     res = run_mission(sc, tmp_path / "m", seed=0, progress=False, write_pictures=False, decide_s=3.0)
     assert res["end"] == "duration" and res["targets"][0]["proven"]
     snaps = [json.loads(x) for x in (tmp_path / "m" / "snapshots.jsonl").read_text().splitlines()]
