@@ -142,7 +142,6 @@ def test_single_mode_takes_its_beam_from_the_template_given(ae, tmp_path, capsys
     assert np.nanmedian(moved) > 0.5  # another beam, other directions
 
 
-
 def test_one_flight_replays_as_the_contract_writes_it(ae, tmp_path, capsys):
     """`wi2sar replay FLIGHT.csv --mode single --out rows.csv --json` with no --noise: a single flight has no two
     halves to cross-validate on, so the shipped noise fit is used and named; asking for cv there is one line."""
