@@ -210,7 +210,7 @@ def _step(state: FusionState, neigh: Neighbours, ll, rot, drone_ned, t_s, valid,
     add = jnp.sum(jnp.where(valid[:, None, None], add, 0.0), axis=0)
     last = jnp.max(jnp.where(valid, jnp.arange(valid.shape[0]), 0))
     lse, fz = _moments(state, logp + add, drone_ned[last])
-    k = jnp.sum(valid.astype(jnp.int32))
+    k = jnp.sum(valid, dtype=state.n.dtype)  # the count keeps its dtype (under x64 a plain sum is int64: a retrace)
     return state._replace(logp=logp + add - lse, t_s=jnp.asarray(t_s, state.t_s.dtype), n=state.n + k), fz
 
 
