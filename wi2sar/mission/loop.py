@@ -22,8 +22,10 @@ import gc
 import math
 import os
 import sys
+import threading
 import time
 from collections import defaultdict
+from concurrent import futures
 from pathlib import Path
 from typing import NamedTuple
 
@@ -156,22 +158,29 @@ def _build(sc: Scenario, out_dir: str | Path, seed: int | None, vehicle: str, ti
     tpl = sc.drone.template or "analytic"
     template, beam_desc = load_beam(tpl if tpl == "analytic" else sc.resolve(tpl))
     finder = DirectionFinder(template, layout, mount_rotation=sc.drone.mount_rotation())
-    # the world's lens is not the estimator's template: the same template plus this world's own beam errors, and
-    # the hardware's calibrated per-antenna offsets (the ones the estimator's noise model corrects)
-    source = radio if radio is not None else RadioWorld(sc, layout, seed, template=template,
-                                                        offsets_db=finder.noise.bias_for(layout.tags))
-    # a real flight (live radios or an external autopilot) writes every line at once; the simulated one, at 100x
-    # real time, gathers them for a quarter of a wall second (flushed on every exit path below)
-    simulated = radio is None and vehicle == "sim"
-    rec = Recorder(out_dir, source, 0.25 if simulated else 0.0, settings.ring_max_bytes, settings.ring_max_files)
-    pipeline = FramePipeline({n.ssid.encode(): wpa.pmk(n.passphrase, n.ssid) for n in sc.networks},
-                             nicmap.from_layout(layout, macs=dict(source.bssids)), layout, settings.aggregate_timeout_s)
     estimation = Estimation(finder, -sc.area.terrain_height_m, sc.radio.sensitivity_dbm)
-    reliable = sc.search.reliable_range_m or working_range_m(15.0, sc.radio.sensitivity_dbm, sc.radio.freq_hz)
-    spacing = sc.search.spacing_m or 2 * math.sqrt(max(reliable**2 - sc.drone.alt_m**2, 1.0))
-    splan, items = survey(sc, spacing)  # the flight stage's survey, flown as a MAVLink mission in AUTO
-    plan = np.c_[splan.waypoints_ne_m, np.full(len(splan.waypoints_ne_m), -sc.drone.alt_m)]
-    ground_down_m = -sc.area.terrain_height_m
+    # compile the jitted estimator (each padded batch size) and the fusion while the other parts are built (the
+    # world's tables are NumPy and XLA work that leaves the interpreter free): joined before anything connects
+    warming = _background(estimation.warm_up)
+    try:
+        # the world's lens is not the estimator's template: the same template plus this world's own beam errors, and
+        # the hardware's calibrated per-antenna offsets (the ones the estimator's noise model corrects)
+        source = radio if radio is not None else RadioWorld(sc, layout, seed, template=template,
+                                                            offsets_db=finder.noise.bias_for(layout.tags))
+        # a real flight (live radios or an external autopilot) writes every line at once; the simulated one, at 100x
+        # real time, gathers them for a quarter of a wall second (flushed on every exit path below)
+        simulated = radio is None and vehicle == "sim"
+        rec = Recorder(out_dir, source, 0.25 if simulated else 0.0, settings.ring_max_bytes, settings.ring_max_files)
+        pmks = {n.ssid.encode(): wpa.pmk(n.passphrase, n.ssid) for n in sc.networks}
+        pipeline = FramePipeline(pmks, nicmap.from_layout(layout, macs=dict(source.bssids)), layout,
+                                 settings.aggregate_timeout_s)
+        reliable = sc.search.reliable_range_m or working_range_m(15.0, sc.radio.sensitivity_dbm, sc.radio.freq_hz)
+        spacing = sc.search.spacing_m or 2 * math.sqrt(max(reliable**2 - sc.drone.alt_m**2, 1.0))
+        splan, items = survey(sc, spacing)  # the flight stage's survey, flown as a MAVLink mission in AUTO
+        plan = np.c_[splan.waypoints_ne_m, np.full(len(splan.waypoints_ne_m), -sc.drone.alt_m)]
+        ground_down_m = -sc.area.terrain_height_m
+    finally:
+        futures.wait([warming])  # an error above does not leave XLA compiling while it unwinds
 
     rec.event("start", 0.0, scenario=sc.meta.name, source=sc.source, seed=seed, vehicle=vehicle, beam=beam_desc,
               layout=str(sc.resolve(sc.drone.layout)), template=beam_desc, tick_s=tick_s, decide_s=decide_s,
@@ -182,11 +191,25 @@ def _build(sc: Scenario, out_dir: str | Path, seed: int | None, vehicle: str, ti
               networks=[n.ssid for n in sc.networks], victims=len(sc.victims),
               bystanders=len(source.stations) - len(sc.victims), faults=[f.kind for f in sc.faults],
               mount_rotation_deg=list(sc.drone.mount_rotation_deg), aggregate_timeout_s=settings.aggregate_timeout_s)
-    # compile the jitted estimator (each padded batch size) and the fusion before connecting: an external autopilot's
-    # link is not left unread (and the vehicle not hovering unattended) while XLA compiles
-    estimation.warm_up()
+    # the compiles done before connecting: an external autopilot's link is not left unread (and the vehicle not
+    # hovering unattended) while XLA compiles
+    warming.result()  # re-raises the warm-up's error
     return _Parts(sc, seed, wall0, timer, beam_desc, source, rec, pipeline, estimation, spacing, splan, items, plan,
                   ground_down_m)
+
+
+def _background(fn) -> futures.Future:
+    """``fn()`` run in a daemon thread, as a future (``result()`` re-raises its error)."""
+    fut: futures.Future = futures.Future()
+
+    def run():
+        try:
+            fut.set_result(fn())
+        except BaseException as exc:  # noqa: BLE001 -- handed to the caller
+            fut.set_exception(exc)
+
+    threading.Thread(target=run, name="wi2sar-warm-up", daemon=True).start()
+    return fut
 
 
 def _launch(parts: _Parts, vehicle: str, limits):
