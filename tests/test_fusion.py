@@ -120,6 +120,28 @@ def test_packets_heard_on_no_antenna_add_nothing_and_do_not_move_the_drone(finde
     np.testing.assert_array_equal(mixed.last_drone_ned, pos[3])
 
 
+def test_padding_rows_leave_a_step_bit_for_bit_as_at_its_own_size(finder):
+    """A step of 2..8 packets padded to 8 with unheard rows (Track's padding: one trace per size at startup, so 2
+    and 4 have none of their own) gives the posterior and summary of the same packets at their own size, bit for
+    bit. (XLA computes the 32-row step's packets in another order: 8 packets there agree to float32 rounding.)"""
+    tpl, lay = finder
+    df = DirectionFinder(tpl, lay, noise=flat_noise(3.0))
+    rng = np.random.default_rng(11)
+    pos = np.c_[np.linspace(-60, 60, 9), np.linspace(10, -10, 9), np.full(9, -30.0)]
+    y, rot = _packets(df, np.array([25.0, -15.0]), pos, rng, 3.0)
+    _, pk = df.estimate_batch(y, rot)
+    rows = fusion.packet_rows(np.asarray(pk.ll), rot, pos, np.asarray(pk.n_heard), 4.0, df.np_dtype)
+    start = fusion.init(pos[0, :2], pos[0], 0.0, 0.0, df.noise.prior_bins_deg, df.noise.prior_logp,
+                        df.fusion_params.cell_m, df.fusion_params.size)
+    for k, pad in ((2, 8), (4, 8)):
+        own = fusion.step(start, df.table.neigh, rows[:k], df.fusion_params)
+        padded = fusion.step(start, df.table.neigh, np.concatenate([rows[:k], np.zeros((pad - k, rows.shape[1]),
+                                                                                       rows.dtype)]),
+                             df.fusion_params)
+        np.testing.assert_array_equal(np.asarray(own[0].logp), np.asarray(padded[0].logp), err_msg=f"{k} in {pad}")
+        np.testing.assert_array_equal(np.asarray(own[1]), np.asarray(padded[1]), err_msg=f"{k} in {pad}")
+
+
 def test_the_look_prior_repeated_in_every_packet_biases_a_distant_shallow_phone(finder):
     """A drone flies a straight line 25 m up past a phone 110 m to the side (<= 13 deg down: outside every
     antenna's cap, the array looks >= 30 deg down), the receivers' floor 12 dB under the best chain censored. The

@@ -140,7 +140,8 @@ class DirectionFinder:
 class Track:
     """One target's ground-plane fusion (:mod:`wi2sar.doa.fusion`), packets added in time order."""
 
-    PAD = (1, 2, 4, 8, 32)  # packets per update, padded (one trace and compile per size)
+    PAD = (1, 8, 32)  # packets per update, padded: one trace per size at startup (~0.4 s each); 2..8 packets padded
+    # to 8 give their own size's answer bit for bit (tests/test_fusion.py)
 
     def __init__(self, finder: DirectionFinder, ground_down_m: float = 0.0):
         self.df = finder
