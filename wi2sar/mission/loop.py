@@ -140,6 +140,7 @@ def _build(sc: Scenario, out_dir: str | Path, seed: int | None, vehicle: str, ti
 
     from wi2sar.array import load_layout
     from wi2sar.doa import DirectionFinder
+    from wi2sar.doa.noise import load_noise
     from wi2sar.mission.estimation import Estimation, load_beam
     from wi2sar.mission.guide import guidance_params, survey
     from wi2sar.mission.pipeline import FramePipeline
@@ -157,16 +158,23 @@ def _build(sc: Scenario, out_dir: str | Path, seed: int | None, vehicle: str, ti
     layout = load_layout(sc.resolve(sc.drone.layout))
     tpl = sc.drone.template or "analytic"
     template, beam_desc = load_beam(tpl if tpl == "analytic" else sc.resolve(tpl))
-    finder = DirectionFinder(template, layout, mount_rotation=sc.drone.mount_rotation())
-    estimation = Estimation(finder, -sc.area.terrain_height_m, sc.radio.sensitivity_dbm)
-    # compile the jitted estimator (each padded batch size) and the fusion while the other parts are built (the
-    # world's tables are NumPy and XLA work that leaves the interpreter free): joined before anything connects
-    warming = _background(estimation.warm_up)
+    noise = load_noise()  # the estimator's noise model, whose per-antenna offsets the world's hardware also has
+
+    def estimator() -> Estimation:
+        """The flight estimator, its jitted programs compiled (each padded batch size) and the fusion."""
+        est = Estimation(DirectionFinder(template, layout, mount_rotation=sc.drone.mount_rotation(), noise=noise),
+                         -sc.area.terrain_height_m, sc.radio.sensitivity_dbm)
+        est.warm_up()
+        return est
+
+    # built and compiled while the world and the other parts are built (the world's tables are NumPy, XLA work
+    # and tracing interleave with it on a second core): joined before anything connects
+    warming = _background(estimator)
     try:
         # the world's lens is not the estimator's template: the same template plus this world's own beam errors, and
         # the hardware's calibrated per-antenna offsets (the ones the estimator's noise model corrects)
         source = radio if radio is not None else RadioWorld(sc, layout, seed, template=template,
-                                                            offsets_db=finder.noise.bias_for(layout.tags))
+                                                            offsets_db=noise.bias_for(layout.tags))
         # a real flight (live radios or an external autopilot) writes every line at once; the simulated one, at 100x
         # real time, gathers them for a quarter of a wall second (flushed on every exit path below)
         simulated = radio is None and vehicle == "sim"
@@ -181,6 +189,9 @@ def _build(sc: Scenario, out_dir: str | Path, seed: int | None, vehicle: str, ti
         ground_down_m = -sc.area.terrain_height_m
     finally:
         futures.wait([warming])  # an error above does not leave XLA compiling while it unwinds
+    # the compiles done before connecting: an external autopilot's link is not left unread (and the vehicle not
+    # hovering unattended) while XLA compiles
+    estimation = warming.result()  # re-raises the estimator's error (a bad mount rotation is a UserError)
 
     rec.event("start", 0.0, scenario=sc.meta.name, source=sc.source, seed=seed, vehicle=vehicle, beam=beam_desc,
               layout=str(sc.resolve(sc.drone.layout)), template=beam_desc, tick_s=tick_s, decide_s=decide_s,
@@ -191,9 +202,6 @@ def _build(sc: Scenario, out_dir: str | Path, seed: int | None, vehicle: str, ti
               networks=[n.ssid for n in sc.networks], victims=len(sc.victims),
               bystanders=len(source.stations) - len(sc.victims), faults=[f.kind for f in sc.faults],
               mount_rotation_deg=list(sc.drone.mount_rotation_deg), aggregate_timeout_s=settings.aggregate_timeout_s)
-    # the compiles done before connecting: an external autopilot's link is not left unread (and the vehicle not
-    # hovering unattended) while XLA compiles
-    warming.result()  # re-raises the warm-up's error
     return _Parts(sc, seed, wall0, timer, beam_desc, source, rec, pipeline, estimation, spacing, splan, items, plan,
                   ground_down_m)
 
