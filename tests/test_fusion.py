@@ -121,7 +121,7 @@ def test_packets_heard_on_no_antenna_add_nothing_and_do_not_move_the_drone(finde
 
 
 def test_padding_rows_leave_a_step_bit_for_bit_as_at_its_own_size(finder):
-    """A step of 2..8 packets padded to 8 with unheard rows (Track's padding: one trace per size at startup, so 2
+    """A step of 2..8 packets padded to 8 with unheard rows (Track's padding: one trace per size at startup, so 3
     and 4 have none of their own) gives the posterior and summary of the same packets at their own size, bit for
     bit. (XLA computes the 32-row step's packets in another order: 8 packets there agree to float32 rounding.)"""
     tpl, lay = finder
@@ -133,13 +133,48 @@ def test_padding_rows_leave_a_step_bit_for_bit_as_at_its_own_size(finder):
     rows = fusion.packet_rows(np.asarray(pk.ll), rot, pos, np.asarray(pk.n_heard), 4.0, df.np_dtype)
     start = fusion.init(pos[0, :2], pos[0], 0.0, 0.0, df.noise.prior_bins_deg, df.noise.prior_logp,
                         df.fusion_params.cell_m, df.fusion_params.size)
-    for k, pad in ((2, 8), (4, 8)):
+    for k, pad in ((2, 8), (3, 8), (4, 8)):
         own = fusion.step(start, df.table.neigh, rows[:k], df.fusion_params)
         padded = fusion.step(start, df.table.neigh, np.concatenate([rows[:k], np.zeros((pad - k, rows.shape[1]),
                                                                                        rows.dtype)]),
                              df.fusion_params)
         np.testing.assert_array_equal(np.asarray(own[0].logp), np.asarray(padded[0].logp), err_msg=f"{k} in {pad}")
         np.testing.assert_array_equal(np.asarray(own[1]), np.asarray(padded[1]), err_msg=f"{k} in {pad}")
+
+
+def test_several_targets_fused_together_are_each_as_fused_alone(finder):
+    """fuse_tracks / radii_m (every target's step dispatched before any is read) give each target the posterior,
+    estimate and radius90 of its own add_packets / radius_m, bit for bit: three phones over 12 updates, one of them
+    deaf (skipped, its estimate kept), one track fed from its first packet."""
+    from wi2sar.doa.finder import fuse_tracks, radii_m
+
+    tpl, lay = finder
+    df = DirectionFinder(tpl, lay, noise=flat_noise(3.0))
+    rng = np.random.default_rng(4)
+    phones = [np.array([40.0, 25.0]), np.array([-30.0, 60.0]), np.array([10.0, -45.0])]
+    alone, together = [df.track(0.0) for _ in phones], [df.track(0.0) for _ in phones]
+    for k in range(12):
+        ups = []
+        for i, phone in enumerate(phones):
+            n = 1 + (k + i) % 3
+            t = 0.2 * np.arange(n) + 1.0 * k
+            pos = np.c_[-60 + 3.0 * t, 5.0 * i + np.zeros(n), np.full(n, -30.0)]
+            y, rot = _packets(df, phone, pos, rng, 3.0)
+            if (k, i) == (5, 1):
+                y[:] = np.nan  # a deaf update
+            _, pk = df.estimate_batch(y, rot)
+            ups.append((est.Packet(*(np.asarray(x) for x in pk)), rot, pos, float(t[-1])))
+        want = [tr.add_packets(*u) for tr, u in zip(alone, ups, strict=True)]
+        got = fuse_tracks([(tr, *u) for tr, u in zip(together, ups, strict=True)])
+        if k == 5:  # the deaf update: its target's previous estimate, the same object
+            assert got[1] is together[1].latest and got[1].t_s < 5.0
+        for a, b, ta, tb in zip(want, got, alone, together, strict=True):
+            assert a.packets == b.packets and a.t_s == b.t_s
+            np.testing.assert_array_equal(a.mean_ne, b.mean_ne)
+            np.testing.assert_array_equal(a.u_world, b.u_world)
+            np.testing.assert_array_equal(np.asarray(ta.state.logp), np.asarray(tb.state.logp))
+        assert radii_m(together) == [tr.radius_m(0.9) for tr in alone]
+    assert all(tr.latest.packets > 12 for tr in together)
 
 
 def test_the_look_prior_repeated_in_every_packet_biases_a_distant_shallow_phone(finder):

@@ -11,6 +11,8 @@ Measured, each reported with its ratio to a baseline run here:
 - one fusion step of one target (:meth:`wi2sar.doa.finder.Track.add_packets`, one packet), p50/p99, in the same
   child processes (the targets are read in the flight loop's configuration; the batch throughput in JAX's
   defaults, as design and replay run it);
+- one decision of the mission loop with five targets (two packets each, then each radius90): one target at a time
+  against every step dispatched before any is read (:func:`wi2sar.doa.finder.fuse_tracks`), in the same children;
 - the authors' FFT path (their released algorithm), per packet.
 Robustness on a shared machine: warm-up calls first, thousands of timed calls per configuration, percentiles,
 load average recorded.
@@ -91,6 +93,52 @@ def _fusion_steps(df, rss, rot, n: int) -> dict:
     return _time_calls(lambda p, r, x, t: track.add_packets(p, r, x, t), steps, n, 50)
 
 
+def _decisions(df, rss, rot, n: int, targets: int = 5) -> dict:
+    """One decision of the mission loop with ``targets`` tracks, two packets each (what the explore phase fuses per
+    second): each target's step and radius90 one at a time (:meth:`Track.add_packets`, :meth:`Track.radius_m`)
+    against all steps dispatched before any is read (:func:`wi2sar.doa.finder.fuse_tracks`,
+    :func:`~wi2sar.doa.finder.radii_m`), alternated, ``n`` decisions each: p50/p99 ms per decision."""
+    from wi2sar.doa.estimator import Packet
+    from wi2sar.doa.finder import fuse_tracks, radii_m
+
+    m = len(rss)
+    pos = np.c_[np.linspace(0, 300, m), np.linspace(0, 100, m), np.full(m, -40.0)]
+    _, pk = df.estimate_batch(rss, rot)
+    ll, nh = (np.asarray(x) for x in pk)
+    tracks = {"one_at_a_time": [df.track(0.0) for _ in range(targets)],
+              "dispatched_together": [df.track(0.0) for _ in range(targets)]}
+
+    def updates(k):
+        out = []
+        for i in range(targets):
+            j = (2 * k + 397 * i) % (m - 1)
+            out.append((Packet(ll[j:j + 2], nh[j:j + 2]), rot[j:j + 2], pos[j:j + 2], 1.0 * k))
+        return out
+
+    def alone(k):
+        for tr, u in zip(tracks["one_at_a_time"], updates(k), strict=True):
+            tr.add_packets(*u)
+            tr.radius_m(0.9)
+
+    def together(k):
+        trs = tracks["dispatched_together"]
+        fuse_tracks([(tr, *u) for tr, u in zip(trs, updates(k), strict=True)])
+        radii_m(trs, 0.9)
+
+    ts = {"one_at_a_time": [], "dispatched_together": []}
+    for k in range(n + 20):
+        for name, f in (("one_at_a_time", alone), ("dispatched_together", together)):
+            t = time.perf_counter()
+            f(k)
+            if k >= 20:
+                ts[name].append(time.perf_counter() - t)
+    res = {name: _pct(np.array(v)) for name, v in ts.items()}
+    res["targets"] = targets
+    res["p50_one_at_a_time_vs_together"] = round(res["one_at_a_time"]["p50_ms"] / res["dispatched_together"]["p50_ms"],
+                                                 2)
+    return res
+
+
 def child(mode: str, quick: bool) -> dict:
     """One-packet latency and batch throughput in this fresh process; mode "flight" (JAX's async CPU dispatch, one
     XLA worker: :func:`wi2sar.doa.finder.flight_client`), "default" (JAX's defaults) or "inline"
@@ -127,6 +175,7 @@ def child(mode: str, quick: bool) -> dict:
     res["batch_snapshots_per_s"] = round(batch / min(runs))
     res["batch_snapshots_per_s_median_run"] = round(batch / float(np.median(runs)))
     res["fusion_step"] = _fusion_steps(df, rss, rot, 500 if quick else 4000)
+    res["decision_five_targets"] = _decisions(df, rss, rot, 100 if quick else 600)
     from wi2sar.doa.numpy_ref import NumpyEstimator
 
     ref = NumpyEstimator(df.table, df.params)
@@ -214,6 +263,7 @@ def run(args) -> dict:
         "fusion_step": flight["fusion_step"],
         "fusion_step_jax_defaults": default["fusion_step"],
         "fusion_step_inline_dispatch": inline["fusion_step"],
+        "decision_five_targets": flight["decision_five_targets"],
         "authors_fft": auth,
         "targets": {"single_p99_ms<=0.5": ours["p99_ms"] <= 0.5,
                     "batch>=50k/s": default["batch_snapshots_per_s"] >= 50_000,

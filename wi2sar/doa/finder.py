@@ -140,8 +140,9 @@ class DirectionFinder:
 class Track:
     """One target's ground-plane fusion (:mod:`wi2sar.doa.fusion`), packets added in time order."""
 
-    PAD = (1, 8, 32)  # packets per update, padded: one trace per size at startup (~0.4 s each); 2..8 packets padded
-    # to 8 give their own size's answer bit for bit (tests/test_fusion.py)
+    PAD = (1, 2, 8, 32)  # packets per update, padded: one trace per size at startup (~0.3 s each); 1 and 2 are the
+    # explore phase's (an 8-row step costs 3x a 2-row one); 3..8 padded to 8 give their own size's answer bit for bit
+    # (tests/test_fusion.py)
 
     def __init__(self, finder: DirectionFinder, ground_down_m: float = 0.0):
         self.df = finder
@@ -154,18 +155,24 @@ class Track:
     def add_packets(self, pk: est.Packet, rotation, drone_ned, t_s: float) -> TrackEstimate | None:
         """Fuse packets (their evidence ``pk``, leading shape (K,)) heard from drone_ned (K, 3) with attitudes
         rotation (K, 3, 3), the last at t_s; packets with no antenna heard are skipped. Written for the one-packet
-        step of a flight loop: every numpy call here costs more than its work (``wi2sar bench estimator``)."""
+        step of a flight loop: every numpy call here costs more than its work (``wi2sar bench estimator``). Several
+        targets' packets: :func:`fuse_tracks` (their steps dispatched before any is waited for)."""
+        return self._collect(self._dispatch(pk, rotation, drone_ned, t_s))
+
+    def _dispatch(self, pk: est.Packet, rotation, drone_ned, t_s: float):
+        """:meth:`add_packets`' device half: the steps dispatched, not waited for; the packed summary, or None when
+        no packet was heard (the state unchanged)."""
         df, p = self.df, self.df.fusion_params
         n_heard = np.asarray(pk.n_heard)
         k = n_heard.shape[0]
         if k == 1:
             if not n_heard[0] > 0:
-                return self.latest
+                return None
             first = last = 0
         else:
             heard = np.flatnonzero(n_heard > 0)
             if heard.size == 0:
-                return self.latest
+                return None
             first, last = int(heard[0]), int(heard[-1])
         pos = np.asarray(drone_ned, float).reshape(k, 3)
         if self.state is not None and t_s - self._t_s > p.max_gap_s:
@@ -181,12 +188,17 @@ class Track:
             r = rows[s:s + m] if size == m else np.concatenate([rows[s:s + m], np.zeros((size - m, rows.shape[1]),
                                                                                           rows.dtype)])
             self.state, packed = fusion.step(self.state, neigh, r, p)  # padded rows: heard 0, add nothing
-
         self._t_s = float(t_s)
-        fz, n = fusion.unpack(packed)  # one transfer per update
         self.last_drone_ned = pos[last]
+        return packed
+
+    def _collect(self, packed) -> TrackEstimate | None:
+        """:meth:`add_packets`' host half: the latest estimate from :meth:`_dispatch`'s summary (one transfer)."""
+        if packed is None:
+            return self.latest
+        fz, n = fusion.unpack(packed)
         ux, uy, uz = fz.u_world.tolist()
-        self.latest = TrackEstimate(float(t_s), fz.u_world, math.atan2(uy, ux) % (2 * math.pi),
+        self.latest = TrackEstimate(self._t_s, fz.u_world, math.atan2(uy, ux) % (2 * math.pi),
                                     math.asin(max(-1.0, min(1.0, uz))), fz.quality, fz.mean_ne, fz.cov_ne, n)
         return self.latest
 
@@ -198,9 +210,7 @@ class Track:
         """Radius (m) around the latest mean holding ``mass`` of the ground posterior, with the fusion's direction
         error floor (:class:`wi2sar.doa.fusion.FusionParams`) seen from the latest position (NaN before any
         packet)."""
-        if self.state is None or self.latest is None:
-            return float("nan")
-        return fusion.radius_m(self.state, self.latest.mean_ne, mass, floor_sigma=self._floor_sigma())
+        return radii_m([self], mass)[0]
 
     def covariance(self) -> np.ndarray | None:
         """(2, 2) m^2 of the ground position: the posterior's, plus the direction error floor (None before any
@@ -215,6 +225,22 @@ class Track:
         rot = np.asarray(rotation, float).reshape(-1, 3, 3)
         _, pk = self.df.estimate_batch(y, rot, floor_dbm)
         return self.add_packets(pk, rot, drone_ned, t_s)
+
+
+def fuse_tracks(updates: list) -> list[TrackEstimate | None]:
+    """:meth:`Track.add_packets` for several targets, ``updates`` = [(track, packets, rotation, drone_ned, t_s)]: every
+    step is dispatched before the first is waited for, so XLA computes one target's while the host prepares the
+    next (the same programs and answers as one target at a time; distinct tracks)."""
+    packed = [tr._dispatch(pk, rot, pos, t) for tr, pk, rot, pos, t in updates]
+    return [u[0]._collect(p) for u, p in zip(updates, packed, strict=True)]
+
+
+def radii_m(tracks: list[Track], mass: float = 0.9) -> list[float]:
+    """:meth:`Track.radius_m` of several tracks, their device halves dispatched before any is read."""
+    ready = [tr.state is not None and tr.latest is not None for tr in tracks]
+    dist = [fusion.distances(tr.state, tr.latest.mean_ne) if ok else None for tr, ok in zip(tracks, ready, strict=True)]
+    return [fusion.radius_from(d, mass, floor_sigma=tr._floor_sigma()) if ok else float("nan")
+            for tr, ok, d in zip(tracks, ready, dist, strict=True)]
 
 
 def _jax_started() -> bool:
@@ -265,4 +291,5 @@ def flight_client() -> bool:
     return True
 
 
-__all__ = ["DirectionFinder", "Track", "TrackEstimate", "low_latency_dispatch", "flight_client"]
+__all__ = ["DirectionFinder", "Track", "TrackEstimate", "fuse_tracks", "radii_m", "low_latency_dispatch",
+           "flight_client"]

@@ -347,7 +347,18 @@ def radius_m(state: FusionState, mean_ne, mass: float = 0.9, floor_sigma: float 
     an isotropic Gaussian with the cell's own spread (cell / sqrt(12) per axis: where in its cell the target is)
     and of one of ``floor_sigma`` per axis). Cells below 1e-9 of the mass are left out of the sort (together at
     most 2.4e-6 of it on a 49 x 49 grid)."""
-    out = np.asarray(_distances(state, np.asarray(mean_ne, state.logp.dtype)), float)
+    return radius_from(distances(state, mean_ne), mass, floor_sigma)
+
+
+def distances(state: FusionState, mean_ne) -> jax.Array:
+    """:func:`radius_m`'s device half, dispatched and not waited for: [the cells' distances from mean_ne (S * S),
+    their probabilities (S * S), the cell size] as one array (several targets' are dispatched before any is read)."""
+    return _distances(state, np.asarray(mean_ne, state.logp.dtype))
+
+
+def radius_from(dist, mass: float = 0.9, floor_sigma: float = 0.0) -> float:
+    """:func:`radius_m`'s host half, from :func:`distances`' array."""
+    out = np.asarray(dist, float)
     n = (out.size - 1) // 2
     d, p, cell = out[:n], out[n:2 * n], float(out[-1])
     keep = p > 1e-9
@@ -362,4 +373,4 @@ def radius_m(state: FusionState, mean_ne, mass: float = 0.9, floor_sigma: float 
 
 
 __all__ = ["FusionParams", "FusionState", "Fused", "init", "update", "step", "unpack", "summary", "regrid",
-           "radius_m", "floor_sigma_m", "cells_ne", "DEFAULT_FUSION"]
+           "radius_m", "distances", "radius_from", "floor_sigma_m", "cells_ne", "DEFAULT_FUSION"]

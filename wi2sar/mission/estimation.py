@@ -195,7 +195,9 @@ class Estimation:
             if nh[k] > 0:
                 by_target.setdefault(s.ta, []).append(k)
         from wi2sar.doa.estimator import Packet
+        from wi2sar.doa.finder import fuse_tracks, radii_m
 
+        updates = []
         for ta, ks in by_target.items():
             tr = self.tracks.get(ta)
             if tr is None:
@@ -205,12 +207,16 @@ class Estimation:
             if tr.latest is not None:  # prequential: the belief before these packets, in their own evidence
                 u = predicted_body_dirs(tr.latest.mean_ne, self.ground_down_m, rot[idx], pos[idx])
                 self.dispersion[ta].add(misfit(ll[idx], self._dirs, u))
-            fz = tr.add_packets(Packet(ll[idx], nh[idx]), rot[idx], pos[idx], float(rows[ks[-1]][0].t_s))
+            updates.append((tr, Packet(ll[idx], nh[idx]), rot[idx], pos[idx], float(rows[ks[-1]][0].t_s)))
+        # every target's step dispatched before any is read, then every radius (wi2sar.doa.finder.fuse_tracks)
+        fused = fuse_tracks(updates)
+        radii = radii_m([u[0] for u in updates], 0.9)
+        for (ta, ks), fz, r90 in zip(by_target.items(), fused, radii, strict=True):
             if fz is not None:
-                best = float(np.nanmax(rss[idx[-1]]))
+                best = float(np.nanmax(rss[ks[-1]]))
                 widen = math.sqrt(self.dispersion[ta].factor(MISFIT_E0))
                 self.beliefs[ta] = Belief(fz.t_s, fz.bearing_rad, fz.el_rad, fz.quality,
-                                          (float(fz.mean_ne[0]), float(fz.mean_ne[1])), widen * tr.radius_m(0.9),
+                                          (float(fz.mean_ne[0]), float(fz.mean_ne[1])), widen * r90,
                                           fz.packets, best, self.dispersion[ta].mean)
         return out
 
