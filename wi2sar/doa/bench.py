@@ -15,7 +15,8 @@ Measured, each reported with its ratio to a baseline run here:
   against every step dispatched before any is read (:func:`wi2sar.doa.finder.fuse_tracks`), in the same children;
 - the authors' FFT path (their released algorithm), per packet.
 Robustness on a shared machine: warm-up calls first, thousands of timed calls per configuration, percentiles,
-load average recorded.
+load average recorded. Each child sets Python's garbage collector as the flight loop does once its startup is done
+(:func:`wi2sar.doa.finder.flight_gc`: startup's objects frozen, generation 0 every 20,000 allocations).
 """
 
 from __future__ import annotations
@@ -143,7 +144,7 @@ def child(mode: str, quick: bool) -> dict:
     """One-packet latency and batch throughput in this fresh process; mode "flight" (JAX's async CPU dispatch, one
     XLA worker: :func:`wi2sar.doa.finder.flight_client`), "default" (JAX's defaults) or "inline"
     (:func:`wi2sar.doa.finder.low_latency_dispatch`), each set before any JAX computation."""
-    from wi2sar.doa.finder import flight_client, low_latency_dispatch
+    from wi2sar.doa.finder import flight_client, flight_gc, low_latency_dispatch
 
     inline = low_latency_dispatch() if mode == "inline" else False
     one_worker = flight_client() if mode == "flight" else False
@@ -156,7 +157,9 @@ def child(mode: str, quick: bool) -> dict:
     batch, best_of = (1024, 3) if quick else (8192, 7)
     df, _, rss, rot = _workload(max(batch, 4096))
     args = [(rss[k], rot[k]) for k in range(512)]
-    res: dict = {"mode": mode, "inline_dispatch": inline, "one_xla_worker": one_worker, "load_start": _load()}
+    flight_gc()  # the collector as the flight loop sets it once its startup is done (every variant here, NumPy's too)
+    res: dict = {"mode": mode, "inline_dispatch": inline, "one_xla_worker": one_worker, "load_start": _load(),
+                 "gc": "the flight loop's (wi2sar.doa.finder.flight_gc)"}
     trivial = jax.jit(lambda a, f: a + f)
     res["dispatch_floor"] = _time_calls(lambda a, r: np.asarray(trivial(a, np.float32(0))), args, n_single // 4, warm)
     t = time.perf_counter()

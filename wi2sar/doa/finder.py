@@ -291,5 +291,23 @@ def flight_client() -> bool:
     return True
 
 
+def flight_gc(threshold0: int = 20_000):
+    """The flight loop's garbage collector, set once its startup is done: every object made so far (JAX, templates,
+    tables) frozen, so the collector stops re-scanning them, and generation 0 collected every ``threshold0``
+    allocations at the least (frames and messages are short-lived). Returns the call that restores the collector.
+    ``wi2sar mission`` and the onboard service fly with it; ``wi2sar bench estimator`` times their calls under it."""
+    import gc
+
+    old = gc.get_threshold()
+    gc.freeze()
+    gc.set_threshold(max(old[0], int(threshold0)), *old[1:])
+
+    def restore() -> None:
+        gc.unfreeze()
+        gc.set_threshold(*old)
+
+    return restore
+
+
 __all__ = ["DirectionFinder", "Track", "TrackEstimate", "fuse_tracks", "radii_m", "low_latency_dispatch",
-           "flight_client"]
+           "flight_client", "flight_gc"]

@@ -18,7 +18,6 @@ path reads simulation truth; truth is only used afterwards, to score.
 
 from __future__ import annotations
 
-import gc
 import math
 import os
 import sys
@@ -269,6 +268,7 @@ def _fly(parts: _Parts, vehicle: str, speed: float | None, progress: bool, tick_
          write_pictures: bool, explore_rate_hz: float, limits) -> dict:
     """Launch (:func:`_launch`); the loop (radio, frames, estimation, decisions, vehicle) until the mission ends;
     the vehicle home; then the result and outputs (:func:`_result`)."""
+    from wi2sar.doa.finder import flight_gc
     from wi2sar.mission.estimation import PoseHistory
     from wi2sar.mission.guide import MissionGuide
     from wi2sar.mission.score import RangeWatch
@@ -293,9 +293,7 @@ def _fly(parts: _Parts, vehicle: str, speed: float | None, progress: bool, tick_
     wall_loop0, cpu_loop0 = time.perf_counter(), time.process_time()
     rec.event("takeoff-done", 0.0, vehicle_t_s=t0)
     timer.add("startup", wall0)
-    gc.freeze()  # startup's objects (JAX, templates, tables) are permanent: the collector stops re-scanning them
-    gc_threshold = gc.get_threshold()
-    gc.set_threshold(max(gc_threshold[0], 20_000), *gc_threshold[1:])  # frames and messages are short-lived
+    restore_gc = flight_gc()  # startup's objects are permanent; frames and messages are short-lived
     end_reason, world_end, next_decide, counters = "duration", 0.0, 0.0, defaultdict(int)
     pending: list = []  # (snapshot, listening antennas) selected since the last estimation
     bar = _bar(progress, sc)
@@ -351,8 +349,7 @@ def _fly(parts: _Parts, vehicle: str, speed: float | None, progress: bool, tick_
         if pending:  # the snapshots since the last decision are logged too (they decide nothing now)
             _estimate(estimation, pending, poses, tracks, rec, veh.now() - t0)
     finally:
-        gc.unfreeze()
-        gc.set_threshold(*gc_threshold)
+        restore_gc()
         if bar is not None:
             bar.close()
         sim_s = veh.now() - t0
