@@ -160,8 +160,8 @@ class Track:
         return self._collect(self._dispatch(pk, rotation, drone_ned, t_s))
 
     def _dispatch(self, pk: est.Packet, rotation, drone_ned, t_s: float):
-        """:meth:`add_packets`' device half: the steps dispatched, not waited for; the packed summary, or None when
-        no packet was heard (the state unchanged)."""
+        """:meth:`add_packets`' device half: the steps dispatched, not waited for; (the packed summary, t_s), or None
+        when no packet was heard (the state unchanged)."""
         df, p = self.df, self.df.fusion_params
         n_heard = np.asarray(pk.n_heard)
         k = n_heard.shape[0]
@@ -190,15 +190,16 @@ class Track:
             self.state, packed = fusion.step(self.state, neigh, r, p)  # padded rows: heard 0, add nothing
         self._t_s = float(t_s)
         self.last_drone_ned = pos[last]
-        return packed
+        return packed, float(t_s)
 
-    def _collect(self, packed) -> TrackEstimate | None:
+    def _collect(self, pending) -> TrackEstimate | None:
         """:meth:`add_packets`' host half: the latest estimate from :meth:`_dispatch`'s summary (one transfer)."""
-        if packed is None:
+        if pending is None:
             return self.latest
+        packed, t_s = pending
         fz, n = fusion.unpack(packed)
         ux, uy, uz = fz.u_world.tolist()
-        self.latest = TrackEstimate(self._t_s, fz.u_world, math.atan2(uy, ux) % (2 * math.pi),
+        self.latest = TrackEstimate(t_s, fz.u_world, math.atan2(uy, ux) % (2 * math.pi),
                                     math.asin(max(-1.0, min(1.0, uz))), fz.quality, fz.mean_ne, fz.cov_ne, n)
         return self.latest
 
@@ -230,7 +231,7 @@ class Track:
 def fuse_tracks(updates: list) -> list[TrackEstimate | None]:
     """:meth:`Track.add_packets` for several targets, ``updates`` = [(track, packets, rotation, drone_ned, t_s)]: every
     step is dispatched before the first is waited for, so XLA computes one target's while the host prepares the
-    next (the same programs and answers as one target at a time; distinct tracks)."""
+    next (the same programs and answers as one target at a time)."""
     packed = [tr._dispatch(pk, rot, pos, t) for tr, pk, rot, pos, t in updates]
     return [u[0]._collect(p) for u, p in zip(updates, packed, strict=True)]
 
