@@ -6,10 +6,10 @@ Which data chose what:
 - Outer folds: the shared subset's collections split in two halves, stratified by layout
   (``wi2sar.doa.replay.split_collections``). Each half is scored with everything chosen on the other half only.
 - Inside a training half: its collections are split in two again; every candidate constant (single-packet temper
-  and look kappa; fusion beta and the outlier floor of packets heard on more than four antennas) is scored on each
-  inner half with the noise model fitted on the other inner half, the two scores summed, and the best kept. Then
-  the noise model is refitted on the whole training half and the held-out half is estimated with the chosen
-  constants.
+  and look kappa; fusion beta and the outlier floors of packets heard on at most and on more than four antennas) is
+  scored on each inner half with the noise model fitted on the other inner half, the two scores summed, and the
+  best kept. Then the noise model is refitted on the whole training half and the held-out half is estimated with
+  the chosen constants.
 - The shipped defaults (``wi2sar.doa.estimator.Params``, ``wi2sar.doa.fusion.FusionParams``) are chosen the same
   way on the whole subset (every row of it is training data for the flight rows nobody here has), and the shipped
   noise model is fitted on the whole subset (``wi2sar/doa/noise_default.json``).
@@ -35,9 +35,9 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 FLIGHT = ROOT.parent / "shared/data/wi2sar-ae/data/fig11_direction_finding/fig11_dev_subset.csv"
 SINGLE = {"temper": (0.2, 0.3, 0.5), "kappa": (5.0, 15.0, 30.0)}
-# the evidence's weight in the fusion and the outlier floor of packets heard on more than four antennas (their product);
-# the look prior's weight in the fusion: design/mission_study.py choose-look
-FUSED = {"beta": (0.15, 0.3, 0.5), "outlier_many": (0.0, 0.002, 0.01)}
+# the evidence's weight in the fusion and the outlier floors of packets heard on at most / more than four antennas
+# (their product); the look prior's weight in the fusion: design/mission_study.py choose-look
+FUSED = {"beta": (0.15, 0.3, 0.5), "outlier": (0.1, 0.2, 0.4), "outlier_many": (0.0, 0.002, 0.01)}
 
 
 def score(s: dict) -> float:
@@ -114,10 +114,10 @@ def main(argv=None) -> int:
             if best_s is None or s < best_s[0]:
                 best_s = (s, prm)
         best_f = None
-        for beta, many in itertools.product(FUSED["beta"], FUSED["outlier_many"]):
-            fp = fusion.FusionParams(beta=beta, outlier_many=many)
+        for beta, few, many in itertools.product(FUSED["beta"], FUSED["outlier"], FUSED["outlier_many"]):
+            fp = fusion.FusionParams(beta=beta, outlier=few, outlier_many=many)
             s = inner_score("fused", best_s[1], fp)
-            trace["fused"].append({"beta": beta, "outlier_many": many, "score": round(s, 3)})
+            trace["fused"].append({"beta": beta, "outlier": few, "outlier_many": many, "score": round(s, 3)})
             if best_f is None or s < best_f[0]:
                 best_f = (s, fp)
         return best_s[1], best_f[1], trace
@@ -130,7 +130,8 @@ def main(argv=None) -> int:
         train_cids = sorted(set(log.collection_id[fold != j].tolist()))
         print(f"outer fold {j}: selecting on {len(train_cids)} collections ...", file=sys.stderr)
         prm, fp, trace = select(train_cids)
-        chosen[f"fold{j}"] = {"single": prm._asdict(), "fusion": {"beta": fp.beta, "outlier_many": fp.outlier_many,
+        chosen[f"fold{j}"] = {"single": prm._asdict(), "fusion": {"beta": fp.beta, "outlier": fp.outlier,
+                                                                 "outlier_many": fp.outlier_many,
                                                                  "look_weight": fp.look_weight},
                               "trained_on": train_cids, "trace": trace}
         test = fold == j
@@ -138,7 +139,8 @@ def main(argv=None) -> int:
             prs[mode][test] = run(fold != j, test, mode, prm, fp)
     print("shipped defaults: selecting on every collection ...", file=sys.stderr)
     prm, fp, trace = select(sorted(set(log.collection_id.tolist())))
-    chosen["shipped"] = {"single": prm._asdict(), "fusion": {"beta": fp.beta, "outlier_many": fp.outlier_many,
+    chosen["shipped"] = {"single": prm._asdict(), "fusion": {"beta": fp.beta, "outlier": fp.outlier,
+                                                             "outlier_many": fp.outlier_many,
                                                              "look_weight": fp.look_weight},
                          "trace": trace}
 

@@ -43,9 +43,10 @@ class FusionParams(NamedTuple):
     cell_m / min_cell_m / max_cell_m: first, finest and coarsest cell; diffusion_m2_s: random-walk variance of the
     target per second (0: a phone that lies still); max_gap_s: a gap this long starts over (a target silent for
     minutes may have been moved).
-    beta: chosen by design/replay_study.py's inner cross-validation on the authors' whole flight subset (candidates
-    0.15 / 0.3 / 0.5) with look_weight 0.5; with 0.25, searched jointly with outlier_many, the candidates score
-    within 0.6 % of one another and the study's held-out folds use their own choice (design/replay_study.md);
+    beta, outlier, outlier_many: the values the simulated missions' constants were chosen with (beta was chosen by
+    design/replay_study.py's inner cross-validation on the whole flight subset with look_weight 0.5); the study now
+    searches the three jointly, its held-out folds use their own choice, and the whole subset's pick, within 0.7 %
+    of these in score, is not shipped (design/replay_study.md);
     look_weight: chosen by ``design/mission_study.py choose-look`` on the large-area trial's
     training seeds, with the real flights as a guard (they approach phones from above, where the candidates differ
     little); the grid sizes are not tuned (10 m cells did as well as 5 m)."""
@@ -62,7 +63,7 @@ class FusionParams(NamedTuple):
     outlier: float = 0.2  # each packet may be junk: its evidence is log((1 - outlier) e^(a - max a) + outlier)
     outlier_max_heard: int = 4  # the outlier floor applies to packets heard on at most this many antennas ...
     outlier_many: float = 0.002  # ... and this one to the others: it bounds one packet's pull to log(1 / 0.002) =
-    # 6.2 nats (in design/replay_study.py's nested search with beta, which ships as it is: design/replay_study.md)
+    # 6.2 nats
 
 
 DEFAULT_FUSION = FusionParams()
