@@ -98,6 +98,7 @@ class VehicleServer:
         self.received: dict[str, int] = {}
         self.rejected_setpoints: list[str] = []
         self.sent: dict[str, int] = {}
+        self._batch: list[bytes] | None = None  # a lock-step advance's TCP writes, sent as one (see advance)
         self.bad_packets = 0
         self.dropped_out = 0
         self.link_down_until_s = -1.0
@@ -137,13 +138,20 @@ class VehicleServer:
         Streamed messages fall due on the physics steps but go out at the last step of the call: the caller
         owns the clock and reads telemetry only between calls, so a stream sample from inside the window
         would be superseded unread (at most one message per stream per call; one step per call is the
-        autopilot's own cadence, as when the link waits on :meth:`pump`)."""
+        autopilot's own cadence, as when the link waits on :meth:`pump`). Over TCP the call's messages go out as
+        one send at its end (the same bytes in the same order; one system call, not one per message)."""
         with self.lock:
             end = self.vehicle.t_s + dt_s - 1e-9
-            self._poll()
-            while self.vehicle.t_s < end:
-                step = min(self.dt_s, end - self.vehicle.t_s + 1e-9)
-                self._tick(step, streams=self.vehicle.t_s + step >= end)
+            self._batch = [] if self.kind == "tcp" else None
+            try:
+                self._poll()
+                while self.vehicle.t_s < end:
+                    step = min(self.dt_s, end - self.vehicle.t_s + 1e-9)
+                    self._tick(step, streams=self.vehicle.t_s + step >= end)
+            finally:
+                batch, self._batch = self._batch, None
+                if batch:
+                    self._send(b"".join(batch), len(batch))
 
     def pump(self) -> None:
         """One physics step (the link calls this while it waits, in lock-step)."""
@@ -212,6 +220,12 @@ class VehicleServer:
     def write(self, data: bytes) -> None:  # pymavlink calls this from mav.send
         if not self.link_up:
             return
+        if self._batch is not None:
+            self._batch.append(data)
+            return
+        self._send(data, 1)
+
+    def _send(self, data: bytes, messages: int) -> None:
         try:
             if self.kind == "tcp":
                 if self._client is not None:
@@ -219,7 +233,7 @@ class VehicleServer:
             elif self._udp_peer is not None:
                 self._listen.sendto(data, self._udp_peer)
         except (BlockingIOError, InterruptedError):
-            self.dropped_out += 1
+            self.dropped_out += messages
         except OSError:
             self._drop_client()
 
