@@ -466,9 +466,9 @@ def _md_gaps(rep: dict) -> list[str]:
             "- The simulated world's tail is worse than the flights': simulated copies of the flight rows are "
             "ambiguous far more often (table below) although their median PR and residual spread match. The mission "
             "figures above are pessimistic in that sense.",
-            "- Speed: see `wi2sar bench mission` (58-67x real time with startup for the 15-min large area on a 2-core "
-            "VM, the loop alone 74-87x; the fastest single runs 90-94x; the target is 100x). The radio world, the "
-            "MAVLink link and the estimator with its fusion take 27-28 % of the loop each, parsing and aggregation "
+            "- Speed: see `wi2sar bench mission` (58-69x real time with startup for the 15-min large area on a 2-core "
+            "VM, the loop alone 74-92x; the fastest single runs 90-95x; the target is 100x). The radio world, the "
+            "MAVLink link and the estimator with its fusion take 26-29 % of the loop each, parsing and aggregation "
             "13 %: no one part holds the missing half.", ""]
     return out
 
