@@ -141,7 +141,8 @@ class Estimation:
         self._dirs = np.asarray(finder.table.dirs, float)
 
     def warm_up(self) -> None:
-        """Compile the batched estimator and the fusion step (each padded size) before the clock runs."""
+        """Compile the batched estimator, the fusion step (each padded size) and the radius90 before the clock
+        runs."""
         from wi2sar.doa.estimator import Packet
         from wi2sar.doa.finder import Track
 
@@ -153,6 +154,7 @@ class Estimation:
         for k in Track.PAD:
             tr.add_packets(Packet(np.resize(ll, (k, ll.shape[1])), np.resize(nh, k)),
                            np.broadcast_to(np.eye(3), (k, 3, 3)), np.tile([0.0, 0.0, -30.0], (k, 1)), float(k))
+        tr.radius_m(0.9)  # its device half, otherwise compiled at the first belief, inside the loop
 
     def update(self, snapshots: list, pose_at: PoseAt, listening: np.ndarray | None = None) -> list[Evidence]:
         """Estimate and fuse ``snapshots`` (objects with ``t_s``, ``ta``, ``rss_dbm``; or (snapshot, listening)
