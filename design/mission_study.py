@@ -1,7 +1,7 @@
 """Acceptance study of the simulated mission: the paper's two trials over many seeds, with what was tuned kept apart.
 
     python design/mission_study.py choose-look [--runs 5 --seed0 105 --look 1.0,0.5,0.25,0.125]  # training seeds only
-    python design/mission_study.py choose [--runs 20 --seed0 100 --e0 off,4,2.5,1.5]  # training seeds only
+    python design/mission_study.py choose [--runs 20 --seed0 100 --e0 off,2,0.5,0.25]  # training seeds only
     python design/mission_study.py choose-misfit [--misfit off,6,3,1.5]  # training seeds of both trials only
     python design/mission_study.py choose-laps [--laps off,3,2]  # the same training seeds
     python design/mission_study.py run --scenario paper-forest-trial --runs 20 [--seed0 0]  # unseen seeds
@@ -186,11 +186,12 @@ def cmd_choose_look(args) -> None:
 MISFIT_RULE = ("the smallest p90 located error per phone, pooled over the guided large area's training seeds "
                "(105..109, 25 phones) and the forest trial's (100..119, 20 victims), among the candidates that locate "
                "at least 90 % as many of them as no gate does (a gate must not turn good locations into misses); "
-               "ties: more located")
+               "ties: more located, then the value shipped before (what the training seeds cannot separate stays)")
 
 
 LAPS_RULE = ("the smallest p90 located error per phone, pooled over the same training seeds as MAX_MISFIT, among "
-             "the candidates that locate at least 90 % as many as no limit does; ties: more located")
+             "the candidates that locate at least 90 % as many as no limit does; ties: more located, then the value "
+             "shipped before")
 
 
 def _choose_guide(args, constant: str, tags: list[str], store: str, prefix: str, rule: str) -> None:
@@ -202,9 +203,13 @@ def _choose_guide(args, constant: str, tags: list[str], store: str, prefix: str,
 
     sets = (("paper-large-area-guided", args.seed0, args.runs), ("paper-forest-trial", args.forest_seed0,
                                                                   args.forest_runs))
+    def value(tag: str) -> float:
+        return math.inf if tag == "off" else float(tag)
+
+    shipped = getattr(guide, constant)  # the last tie-break: a choice the training seeds cannot make keeps it
     table = {}
     for tag in tags if args.only is None else [args.only]:
-        setattr(guide, constant, math.inf if tag == "off" else float(tag))
+        setattr(guide, constant, value(tag))
         tg = []
         for name, seed0, runs in sets:
             folder = STORE / store / f"{prefix}-{tag}" / name
@@ -222,10 +227,11 @@ def _choose_guide(args, constant: str, tags: list[str], store: str, prefix: str,
         return
     base = table["off"]["located"] if "off" in table else max(v["located"] for v in table.values())
     ok = [t for t in tags if table[t]["located"] >= 0.9 * base]
-    best = min(ok, key=lambda t: (table[t]["error_m"][1] if table[t]["error_m"][1] is not None else math.inf,
-                                  -table[t]["located"]))
+    key = {t: (table[t]["error_m"][1] if table[t]["error_m"][1] is not None else math.inf, -table[t]["located"])
+           for t in ok}
+    best = min(ok, key=lambda t: (key[t], value(t) != shipped))
     out = {"training_seeds": {n: [a, a + b - 1] for n, a, b in sets}, "rule": rule, "candidates": table,
-           "eligible": ok, "chosen": best}
+           "eligible": ok, "tied": [t for t in ok if key[t] == key[best]], "chosen": best}
     (STORE / f"{store}.json").write_text(json.dumps(out, indent=1) + "\n")
     print(json.dumps(out, indent=1))
 
@@ -379,9 +385,12 @@ def _md_choices(rep: dict) -> list[str]:
                 "(design/replay_study.md), the world's on the chamber sweep and the flights' residuals "
                 "(wi2sar/sim/scenario.py `Radio`, `Drone`), and the unseen seeds below chose nothing. The four "
                 "choices above were last re-made, in the order look_weight, MISFIT_E0, MAX_MISFIT, MAX_ORBIT_LAPS "
-                "(each with those before it as chosen), after the mission's decisions were put on their `decide_s` "
-                "cadence to the tick (they had come one tick late whenever the ticks' sum fell short of it); "
-                "look_weight moved from 0.5 to 0.25 and MAX_ORBIT_LAPS from 2 to 3, the other two stayed.", ""]
+                "(each with those before it as chosen), after the fusion's beta and outlier floors became the flight "
+                "subset's own pick (0.15, 0.4, 0; they had been 0.3, 0.2, 0.002): MISFIT_E0 moved from 0.5 to 2, the "
+                "other three stayed. MAX_ORBIT_LAPS stayed by the rule's last tie-break: its three candidates gave the "
+                "same outcome for every one of the 45 training phones (the limit never decided one), and that "
+                "tie-break was added when this tie was seen (before, the first candidate listed, off, would have won "
+                "it); the constant rests on the SITL failure it answers.", ""]
     return out
 
 
@@ -428,8 +437,8 @@ def _md_gaps(rep: dict) -> list[str]:
     n_loc, n_ph = (gu.get("phones_located") or [0, 0])[:2]
     fo = rep.get("forest_unseen") or {}
     forest_lost = (f"; the gate also costs the forest trial {fo['runs'] - fo['located']} of its {fo['runs']} victims "
-                   "(unseen seed 15: the packets' misfit 5.7-7.0 under the canopy, refused on four approaches, each "
-                   "ended after three laps of the orbit with radius90 3.5-6.9 m)"
+                   "(unseen seed 15: the packets' misfit 4.9-6.2 under the canopy, refused on five approaches, each "
+                   "ended after three laps of the orbit with radius90 2.4-3.7 m)"
                    if fo and fo["located"] < fo["runs"] else "")
     if fl and fl["over_100_m"]:
         far = (f"{len(fl['over_100_m'])} of the {fl['located']} located phones "
@@ -565,7 +574,7 @@ def main() -> None:
     c = sub.add_parser("choose")
     c.add_argument("--runs", type=int, default=20)
     c.add_argument("--seed0", type=int, default=100)
-    c.add_argument("--e0", default="off,4,2.5,1.5", help="candidates, comma separated (off = never widen)")
+    c.add_argument("--e0", default="off,2,0.5,0.25", help="candidates, comma separated (off = never widen)")
     r = sub.add_parser("run")
     r.add_argument("--scenario", required=True, choices=SCENARIOS)
     r.add_argument("--runs", type=int, default=20)

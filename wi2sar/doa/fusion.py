@@ -43,15 +43,14 @@ class FusionParams(NamedTuple):
     cell_m / min_cell_m / max_cell_m: first, finest and coarsest cell; diffusion_m2_s: random-walk variance of the
     target per second (0: a phone that lies still); max_gap_s: a gap this long starts over (a target silent for
     minutes may have been moved).
-    beta, outlier, outlier_many: the values the simulated missions' constants were chosen with (beta was chosen by
-    design/replay_study.py's inner cross-validation on the whole flight subset with look_weight 0.5); the study now
-    searches the three jointly, its held-out folds use their own choice, and the whole subset's pick, within 0.7 %
-    of these in score, is not shipped (design/replay_study.md);
+    beta, outlier, outlier_many: chosen jointly (27 candidates) by design/replay_study.py's inner cross-validation
+    on the whole flight subset (its held-out folds use their own choice, made on their training halves only;
+    design/replay_study.md); the simulated missions' constants were chosen with these (design/mission_study.md);
     look_weight: chosen by ``design/mission_study.py choose-look`` on the large-area trial's
     training seeds, with the real flights as a guard (they approach phones from above, where the candidates differ
     little); the grid sizes are not tuned (10 m cells did as well as 5 m)."""
 
-    beta: float = 0.3
+    beta: float = 0.15
     look_weight: float = 0.25
     size: int = 49
     cell_m: float = 10.0
@@ -60,10 +59,9 @@ class FusionParams(NamedTuple):
     diffusion_m2_s: float = 0.0
     max_gap_s: float = 1800.0
     floor_deg: float = 0.0  # reported uncertainty only: a direction error no number of packets removes (0: none)
-    outlier: float = 0.2  # each packet may be junk: its evidence is log((1 - outlier) e^(a - max a) + outlier)
+    outlier: float = 0.4  # each packet may be junk: its evidence is log((1 - outlier) e^(a - max a) + outlier)
     outlier_max_heard: int = 4  # the outlier floor applies to packets heard on at most this many antennas ...
-    outlier_many: float = 0.002  # ... and this one to the others: it bounds one packet's pull to log(1 / 0.002) =
-    # 6.2 nats
+    outlier_many: float = 0.0  # ... and this one to the others (0: no bound on one packet's pull)
 
 
 DEFAULT_FUSION = FusionParams()
@@ -203,8 +201,9 @@ def _step(state: FusionState, neigh: Neighbours, ll, rot, drone_ned, t_s, valid,
         v, _ = _vectors(state, pos_k)
         u = v[..., :1] * rot_k[0] + v[..., 1:2] * rot_k[1] + v[..., 2:] * rot_k[2]  # body directions (R^T v)
         a = params.beta * interpolate(neigh, ll_k, u)
-        if params.outlier > 0 or params.outlier_many > 0:
-            a = jnp.log((1.0 - eps_k) * jnp.exp(a - jnp.max(a)) + eps_k)
+        if params.outlier > 0 or params.outlier_many > 0:  # log((1 - eps) e^(a - max a) + eps); at eps 0 it is
+            # a - max a exactly (a plain log of the sum underflows to -inf there, and a cell at -inf never recovers)
+            a = jnp.logaddexp(jnp.log1p(-eps_k) + (a - jnp.max(a)), jnp.log(eps_k))
         return a
 
     eps = jnp.where(heard <= params.outlier_max_heard, params.outlier, params.outlier_many).astype(ll.dtype)

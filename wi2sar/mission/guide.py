@@ -37,7 +37,8 @@ MAX_MISFIT = 3.0  # located only when the packets agree with the mean (misfit at
 # a larger misfit starts a fresh track. Chosen by design/mission_study.py choose-misfit on both trials' training
 # seeds (guided large area 105..109, forest 100..119; candidates off / 6 / 3 / 1.5)
 MAX_ORBIT_LAPS = 3.0  # circled the mean this many times without locating it: lost (the survey resumes). Chosen by
-# design/mission_study.py choose-laps on the same training seeds (candidates off / 3 / 2)
+# design/mission_study.py choose-laps on the same training seeds (candidates off / 3 / 2; they now tie there, so
+# it stays by the rule's last tie-break: it answers a phone circled for 240 s on ArduPilot SITL)
 FRESH_S = HOLD_AFTER_S  # a target enters guidance only with a belief this recent
 REQUEUE_AFTER_S = 20.0  # a lost target may be approached again after this long (with a fresh belief)
 
