@@ -70,12 +70,17 @@ def error_field(dirs_lens: np.ndarray, n_antennas: int, std_db: float, corr_deg:
     flat = np.asarray(dirs_lens, float).reshape(-1, 3)
     kk, ph = k.reshape(-1, 3).T, phase.reshape(-1)
     out = np.empty((flat.shape[0], n_antennas))
-    for s in range(0, flat.shape[0], 128):  # (128, N x features) at a time: in cache, no 1 GB intermediate
-        arg = flat[s:s + 128] @ kk
-        arg += ph
+    rows = 32  # (32, N x features) at a time, into buffers made once: 2.6 MB, in cache (128 rows ran 2x slower)
+    arg, arg32 = np.empty((rows, kk.shape[1])), np.empty((rows, kk.shape[1]), np.float32)
+    for s in range(0, flat.shape[0], rows):
+        m = min(rows, flat.shape[0] - s)
+        a, c = arg[:m], arg32[:m]
+        np.matmul(flat[s:s + m], kk, out=a)
+        a += ph
         # the cosine in float32 (SIMD: 10x faster than float64; 4e-4 dB off the float64 field, whose std is ~3 dB)
-        c = np.cos(arg.astype(np.float32))
-        out[s:s + 128] = c.reshape(-1, n_antennas, features).sum(axis=-1, dtype=np.float64)
+        c[...] = a
+        np.cos(c, out=c)
+        out[s:s + m] = c.reshape(-1, n_antennas, features).sum(axis=-1, dtype=np.float64)
     return (std_db * np.sqrt(2.0 / features) * out).reshape(np.shape(dirs_lens)[:-1] + (n_antennas,))
 
 

@@ -46,23 +46,23 @@ class TemplateArrays(NamedTuple):
 
 def _uniform_rows(theta_deg: np.ndarray, gain: np.ndarray, dtheta: float) -> np.ndarray:
     """(P, T) on any ascending theta -> (P, K+1) on 0..180 step dtheta (PCHIP; constant beyond the ends)."""
-    from scipy.interpolate import PchipInterpolator
-
     k = int(round(180.0 / dtheta))
     grid = np.linspace(0.0, 180.0, k + 1)
     if theta_deg.size == k + 1 and np.allclose(theta_deg, grid):
         return gain.copy()
+    from scipy.interpolate import PchipInterpolator  # only here: the import alone takes 0.3 s
+
     tq = np.clip(grid, theta_deg[0], theta_deg[-1])
     return PchipInterpolator(theta_deg, gain, axis=1)(tq)
 
 
 def _uniform_phi(phi_deg: np.ndarray, gain: np.ndarray, nphi: int) -> np.ndarray:
     """(P, K) on any ascending phi in [0, 360) -> (nphi, K) uniform from 0, periodic cubic."""
-    from scipy.interpolate import CubicSpline
-
     grid = np.arange(nphi) * (360.0 / nphi)
     if phi_deg.size == nphi and np.allclose(phi_deg, grid):
         return gain.copy()
+    from scipy.interpolate import CubicSpline
+
     x = np.concatenate([phi_deg, [phi_deg[0] + 360.0]])
     y = np.concatenate([gain, gain[:1]], axis=0)
     return CubicSpline(x, y, axis=0, bc_type="periodic")(np.mod(grid - phi_deg[0], 360.0) + phi_deg[0])
