@@ -475,10 +475,11 @@ def _md_gaps(rep: dict) -> list[str]:
             "- The simulated world's tail is worse than the flights': simulated copies of the flight rows are "
             "ambiguous far more often (table below) although their median PR and residual spread match. The mission "
             "figures above are pessimistic in that sense.",
-            "- Speed: see `wi2sar bench mission` (58-69x real time with startup for the 15-min large area on a 2-core "
-            "VM, the loop alone 74-92x; the fastest single runs 90-95x; the target is 100x). The radio world, the "
-            "MAVLink link and the estimator with its fusion take 26-29 % of the loop each, parsing and aggregation "
-            "13 %: no one part holds the missing half.", ""]
+            "- Speed: see `wi2sar bench mission`. On a 2-core VM whose speed varies by 1.5x within half an hour, the "
+            "15-min large area ran 79-117x real time with startup (5 runs of one build; the loop alone 98-151x, "
+            "startup 1.6-2.2 s); the target is 100x. On the previous session's VM it ran 58-69x. The radio world, "
+            "the estimator with its fusion and the MAVLink link take 25-29 % of the loop each, parsing and "
+            "aggregation 14 %: no one part holds the time.", ""]
     return out
 
 
