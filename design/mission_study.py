@@ -552,15 +552,17 @@ def cmd_report(args) -> None:
         e = [t["error_m"] for t in tg if t["error_m"] is not None]
         r90 = [t["radius90_m"] for t in tg if t["error_m"] is not None]
         ax[1].scatter(r90, e, s=14, label="forest")
+    if guided:  # the exploratory flight locates nothing: the guided one's phones
+        tg = [t for r in guided for t in r["targets"] if t["victim"] and t["error_m"] is not None]
+        ax[1].scatter([t["radius90_m"] for t in tg], [t["error_m"] for t in tg], s=10, marker="x",
+                      label="large area, guided")
     if large:
-        tg = [t for r in large for t in r["targets"] if t["victim"] and t["error_m"] is not None]
-        ax[1].scatter([t["radius90_m"] for t in tg], [t["error_m"] for t in tg], s=10, marker="x", label="large area")
         every = [max((t["proven_s"] or np.inf) for t in r["targets"] if t["victim"]) / 60 for r in large]
         ax[2].ecdf(every, label="all five discovered")
         ax[2].axvline(13.5, color="r", ls="--", label="paper: 13.5 min")
         ax[2].set(xlabel="minutes", title=f"large area, {len(large)} unseen seeds")
         ax[2].legend(fontsize=8)
-    lim = ax[1].get_xlim()[1] if forest or large else 10
+    lim = ax[1].get_xlim()[1] if forest or guided else 10
     ax[1].plot([0, lim], [0, lim], "k--", lw=0.8, label="error = radius90")
     ax[1].set(xlabel="reported radius90 (m)", ylabel="error (m)", title="honest radius: points below the line")
     ax[1].legend(fontsize=8)
