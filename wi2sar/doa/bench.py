@@ -2,15 +2,19 @@
 
 Measured, each reported with its ratio to a baseline run here:
 - one packet, the flight loop's call (:meth:`DirectionFinder.estimate_one`, numpy in and out), each in a fresh child
-  process, back to back and paced at 1 ms (the loop waits for packets): as the flight loop makes it (JAX's default
-  dispatch, the client started with one XLA worker: :func:`wi2sar.doa.finder.flight_client`, as ``wi2sar mission``
-  and the onboard service start it), with JAX's defaults throughout (two workers here), and with inline dispatch;
+  process, back to back and paced at 1 ms (the loop waits for packets), in three process settings:
+  "flight", as the simulated mission's loop makes it (JAX's default dispatch, the client started with one XLA worker:
+  :func:`wi2sar.doa.finder.flight_client`, as ``wi2sar mission --vehicle sim`` starts it); "onboard", as the loop
+  that flies makes it (``wi2sar mission --radio live``: inline dispatch, :func:`wi2sar.doa.finder.low_latency_dispatch`,
+  and one XLA worker); and JAX's defaults throughout (async, two workers here);
   each child also times the NumPy reference's one-packet call, so each ratio compares like with like;
 - a batch of packets (:func:`wi2sar.doa.estimator.estimate_batch`), snapshots per second;
 - the same search in NumPy (:mod:`wi2sar.doa.numpy_ref`), one packet and a batch;
 - one fusion step of one target (:meth:`wi2sar.doa.finder.Track.add_packets`, one packet), p50/p99, in the same
-  child processes (the targets are read in the flight loop's configuration; the batch throughput in JAX's
-  defaults, as design and replay run it);
+  child processes. The targets: the single call's in the "flight" child (the default dispatch, as the issue asks);
+  the fusion step's in the "onboard" child, the process that flies (the "flight" child's is reported beside it, as
+  a second check: the simulated loop dispatches several targets' steps before reading any, so it keeps JAX's
+  async dispatch); the batch throughput in JAX's defaults, as design and replay run it;
 - one decision of the mission loop with five targets (two packets each, then each radius90): one target at a time
   against every step dispatched before any is read (:func:`wi2sar.doa.finder.fuse_tracks`), in the same children;
 - the authors' FFT path (their released algorithm), per packet.
@@ -142,12 +146,13 @@ def _decisions(df, rss, rot, n: int, targets: int = 5) -> dict:
 
 def child(mode: str, quick: bool) -> dict:
     """One-packet latency and batch throughput in this fresh process; mode "flight" (JAX's async CPU dispatch, one
-    XLA worker: :func:`wi2sar.doa.finder.flight_client`), "default" (JAX's defaults) or "inline"
-    (:func:`wi2sar.doa.finder.low_latency_dispatch`), each set before any JAX computation."""
+    XLA worker: :func:`wi2sar.doa.finder.flight_client`), "onboard" (inline dispatch,
+    :func:`wi2sar.doa.finder.low_latency_dispatch`, and one XLA worker, in the order ``wi2sar mission --radio live``
+    sets them) or "default" (JAX's defaults), each set before any JAX computation."""
     from wi2sar.doa.finder import flight_client, flight_gc, low_latency_dispatch
 
-    inline = low_latency_dispatch() if mode == "inline" else False
-    one_worker = flight_client() if mode == "flight" else False
+    inline = low_latency_dispatch() if mode == "onboard" else False
+    one_worker = flight_client() if mode in ("flight", "onboard") else False
     import jax
     import jax.numpy as jnp
 
@@ -200,12 +205,12 @@ def run(args) -> dict:
     quick = bool(getattr(args, "quick", False))
     log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
     loads = {"start": _load()}
-    log("one-packet latency: child process, as the flight loop runs it (default dispatch, one XLA worker)")
+    log("one-packet latency: child process, as the simulated mission's loop runs it (default dispatch, one XLA worker)")
     flight = _run_child("flight", quick)
     log("one-packet latency: child process, JAX's defaults")
     default = _run_child("default", quick)
-    log("one-packet latency: child process, inline dispatch (onboard setting)")
-    inline = _run_child("inline", quick)
+    log("one-packet latency: child process, as the onboard loop runs it (inline dispatch, one XLA worker)")
+    onboard = _run_child("onboard", quick)
     loads["after_children"] = _load()
 
     from wi2sar.doa.authors import authors_model, estimate_authors
@@ -260,20 +265,22 @@ def run(args) -> dict:
                      "numpy_reference_max_difference_deg": round(float(np.max(diff)), 4)},
         "ours_flight_loop": flight,
         "ours_default_dispatch": default,
-        "ours_inline_dispatch": inline,
+        "ours_onboard": onboard,
         "numpy_same_search": {"single": np_single, "single_in_flight_child": np_here,
                               "batch_snapshots_per_s": round(np_tput)},
-        "fusion_step": flight["fusion_step"],
+        "fusion_step": onboard["fusion_step"],
+        "fusion_step_simulated_loop": flight["fusion_step"],
         "fusion_step_jax_defaults": default["fusion_step"],
-        "fusion_step_inline_dispatch": inline["fusion_step"],
         "decision_five_targets": flight["decision_five_targets"],
+        "decision_five_targets_onboard": onboard["decision_five_targets"],
         "authors_fft": auth,
         "targets": {"single_p99_ms<=0.5": ours["p99_ms"] <= 0.5,
                     "batch>=50k/s": default["batch_snapshots_per_s"] >= 50_000,
                     "single_beats_numpy_p50_and_p99": ours["p50_ms"] < np_here["p50_ms"]
                     and ours["p99_ms"] < np_here["p99_ms"],
                     "batch_beats_numpy": default["batch_snapshots_per_s"] > np_tput,
-                    "fusion_p99_ms<=0.5": flight["fusion_step"]["p99_ms"] <= 0.5},
+                    "fusion_p99_ms<=0.5": onboard["fusion_step"]["p99_ms"] <= 0.5,
+                    "fusion_p99_ms<=0.5_simulated_loop": flight["fusion_step"]["p99_ms"] <= 0.5},
         "ratios": {
             "single_p50_vs_numpy": ratio(np_here["p50_ms"], ours["p50_ms"]),
             "single_p99_vs_numpy": ratio(np_here["p99_ms"], ours["p99_ms"]),
@@ -283,6 +290,8 @@ def run(args) -> dict:
             "single_p50_vs_authors_measured_here": ratio(auth["p50_ms"], ours["p50_ms"]),
             "single_p50_vs_authors_issue_13.6ms_other_machine": ratio(AUTHORS_ISSUE_MS, ours["p50_ms"]),
             "single_p99_one_worker_vs_jax_defaults": ratio(default["single"]["p99_ms"], ours["p99_ms"]),
-            "single_p99_flight_vs_inline_dispatch": ratio(ours["p99_ms"], inline["single"]["p99_ms"]),
+            "single_p99_flight_vs_onboard": ratio(ours["p99_ms"], onboard["single"]["p99_ms"]),
+            "fusion_p99_simulated_loop_vs_onboard": ratio(flight["fusion_step"]["p99_ms"],
+                                                          onboard["fusion_step"]["p99_ms"]),
         },
     }

@@ -93,11 +93,17 @@ class Fused(NamedTuple):
     peak: jax.Array
 
 
-def cell_offsets(size: int, dtype=jnp.float32) -> jax.Array:
-    """(S, S, 2) offsets of the cells from the centre, in cells."""
-    k = jnp.arange(size, dtype=dtype) - (size // 2)
-    n, e = jnp.meshgrid(k, k, indexing="ij")
-    return jnp.stack([n, e], axis=-1)
+@functools.cache
+def _offsets(size: int, dtype) -> np.ndarray:
+    k = np.arange(size) - size // 2
+    n, e = np.meshgrid(k, k, indexing="ij")
+    return np.stack([n, e], axis=-1).astype(dtype)
+
+
+def cell_offsets(size: int, dtype=jnp.float32) -> np.ndarray:
+    """(S, S, 2) offsets of the cells from the centre, in cells (numpy, so they compile to a constant: computed
+    inside jit, XLA evaluates them on every call)."""
+    return _offsets(size, np.dtype(dtype))
 
 
 def cells_ne(state: FusionState) -> jax.Array:

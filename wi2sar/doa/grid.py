@@ -120,7 +120,11 @@ def interpolate(tab: Neighbours, values: jax.Array, u: jax.Array) -> jax.Array:
     n_el, n_az = tab.idx.shape[:2]
     i_el = jnp.clip(jnp.round((el - tab.el0_rad) / tab.step_rad), 0, n_el - 1).astype(jnp.int32)
     i_az = (jnp.round(jnp.mod(az, 2 * jnp.pi) / tab.step_rad).astype(jnp.int32)) % n_az
-    return jnp.sum(values[tab.idx[i_el, i_az]] * tab.w[i_el, i_az], axis=-1)
+    # one flat index, computed once per direction: XLA fuses a lone index into each of the six gathers, and a
+    # pair (i_el, i_az) is a concatenate it evaluates per half; (node, 0) is a pair whose second half is free
+    node = i_el * n_az + i_az
+    at = (node, jnp.zeros_like(node))
+    return jnp.sum(values[tab.idx.reshape(-1, 1, 3)[at]] * tab.w.reshape(-1, 1, 3)[at], axis=-1)
 
 
 __all__ = ["asin", "atan2", "fibonacci", "fibonacci_size", "azel_grid", "Neighbours", "neighbour_table", "interpolate"]
