@@ -385,12 +385,15 @@ def _md_choices(rep: dict) -> list[str]:
                 "(design/replay_study.md), the world's on the chamber sweep and the flights' residuals "
                 "(wi2sar/sim/scenario.py `Radio`, `Drone`), and the unseen seeds below chose nothing. The four "
                 "choices above were last re-made, in the order look_weight, MISFIT_E0, MAX_MISFIT, MAX_ORBIT_LAPS "
-                "(each with those before it as chosen), after the fusion's beta and outlier floors became the flight "
-                "subset's own pick (0.15, 0.4, 0; they had been 0.3, 0.2, 0.002): MISFIT_E0 moved from 0.5 to 2, the "
-                "other three stayed. MAX_ORBIT_LAPS stayed by the rule's last tie-break: its three candidates gave the "
-                "same outcome for every one of the 45 training phones (the limit never decided one), and that "
-                "tie-break was added when this tie was seen (before, the first candidate listed, off, would have won "
-                "it); the constant rests on the SITL failure it answers.", ""]
+                "(each with those before it as chosen), after the fusion's state became float32, the finder's dtype "
+                "(it had been float64 whenever JAX's x64 was on, as every mission ran; design/replay_study.md). The "
+                "real flights barely moved, but a simulated mission branches on every decision, so bits that move "
+                "fly other missions. look_weight moved from 0.25 to 0.5; with it the flights' pick of the fusion "
+                "triple moved from (0.15, 0.4, 0) to (0.15, 0.4, 0.002) (design/replay_study.md), and with that "
+                "triple look_weight was chosen again and stayed 0.5 (the table above is that second choice; the "
+                "first, under the old triple, also chose 0.5). Then MISFIT_E0 moved from 2 to 0.5 (2 held the truth "
+                "for 15 of 18), MAX_MISFIT from 3 to 6 (3 located 39 of the 45 training phones, under 90 % of the 44 "
+                "that no gate locates) and MAX_ORBIT_LAPS from 3 to 2.", ""]
     return out
 
 
@@ -475,11 +478,12 @@ def _md_gaps(rep: dict) -> list[str]:
             "- The simulated world's tail is worse than the flights': simulated copies of the flight rows are "
             "ambiguous far more often (table below) although their median PR and residual spread match. The mission "
             "figures above are pessimistic in that sense.",
-            "- Speed: see `wi2sar bench mission`. On a 2-core VM whose speed varies by 1.5x within half an hour, the "
-            "15-min large area ran 79-117x real time with startup (5 runs of one build; the loop alone 98-151x, "
-            "startup 1.6-2.2 s); the target is 100x. On the previous session's VM it ran 58-69x. The radio world, "
-            "the estimator with its fusion and the MAVLink link take 25-29 % of the loop each, parsing and "
-            "aggregation 14 %: no one part holds the time.", ""]
+            "- Speed: see `wi2sar bench mission`. On a 2-core VM whose speed varies by up to 2x within an hour, the "
+            "15-min large area ran 92, 101 and 113x real time with startup in three runs of this build (the loop "
+            "alone 117-146x, startup 1.7-2.0 s); the target is 100x. The first run of the session, on the build "
+            "before (the fusion in float64) and in a slow spell, ran 62x (loop 79x, startup 3.1 s). The radio world "
+            "takes 30-32 % of the loop, the MAVLink link 26 %, the estimator with its fusion 23-26 %, parsing and "
+            "aggregation 14-15 %: no one part holds the time.", ""]
     return out
 
 

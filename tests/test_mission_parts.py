@@ -178,7 +178,7 @@ def test_guide_contradicted_by_its_packets_gives_up_and_starts_the_track_over():
     restart = [e for e in g.rec.events if e[0] == "restart"]
     assert len(restart) == 1 and "misfit 8.00 > 3" in restart[0][2]["what"]
     lost = [e for e in g.rec.events if e[0] == "phase" and "lost" in e[2].get("why", "")]
-    # given up after MAX_ORBIT_LAPS laps of the orbit (3 at 2 m/s on 12 m: ~113 s), long before MAX_GUIDE_S
+    # given up after MAX_ORBIT_LAPS laps of the orbit (each ~38 s at 2 m/s on 12 m), long before MAX_GUIDE_S
     laps = g.params.max_orbit_laps
     assert lost and f"circled the mean {laps:.1f} times, not located" in lost[0][2]["why"], lost
     assert lost[0][1] < 60.0 + laps * 2 * math.pi * 12.0 / 2.0, lost

@@ -177,8 +177,10 @@ class Track:
         pos = np.asarray(drone_ned, float).reshape(k, 3)
         if self.state is not None and t_s - self._t_s > p.max_gap_s:
             self.state = None
-        if self.state is None:
-            self.state = fusion.init(pos[first, :2], pos[first], self.ground_down_m, t_s, df.noise.prior_bins_deg,
+        if self.state is None:  # the state in the finder's dtype, as the packet rows are (a float64 position would
+            # make it float64 under x64, as the CLI runs, and every step float64: 2x the time, and XLA's scalar trig)
+            at = pos[first].astype(df.np_dtype)
+            self.state = fusion.init(at[:2], at, self.ground_down_m, t_s, df.noise.prior_bins_deg,
                                      df.noise.prior_logp, p.cell_m, p.size)
         rows = fusion.packet_rows(np.asarray(pk.ll), rotation, pos, n_heard, t_s, df.np_dtype)
         neigh, most = df.table.neigh, self.PAD[-1]

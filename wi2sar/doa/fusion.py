@@ -48,10 +48,11 @@ class FusionParams(NamedTuple):
     design/replay_study.md); the simulated missions' constants were chosen with these (design/mission_study.md);
     look_weight: chosen by ``design/mission_study.py choose-look`` on the large-area trial's
     training seeds, with the real flights as a guard (they approach phones from above, where the candidates differ
-    little); the grid sizes are not tuned (10 m cells did as well as 5 m)."""
+    little); the look weight and the triple depend on each other, so they were chosen in turn until neither moved
+    (design/replay_study.md); the grid sizes are not tuned (10 m cells did as well as 5 m)."""
 
     beta: float = 0.15
-    look_weight: float = 0.25
+    look_weight: float = 0.5
     size: int = 49
     cell_m: float = 10.0
     min_cell_m: float = 1.25
@@ -61,7 +62,7 @@ class FusionParams(NamedTuple):
     floor_deg: float = 0.0  # reported uncertainty only: a direction error no number of packets removes (0: none)
     outlier: float = 0.4  # each packet may be junk: its evidence is log((1 - outlier) e^(a - max a) + outlier)
     outlier_max_heard: int = 4  # the outlier floor applies to packets heard on at most this many antennas ...
-    outlier_many: float = 0.0  # ... and this one to the others (0: no bound on one packet's pull)
+    outlier_many: float = 0.002  # ... and this one to the others (0: no bound on one packet's pull)
 
 
 DEFAULT_FUSION = FusionParams()

@@ -32,7 +32,7 @@ BATCH = BATCHES[-1]
 # The misfit a well-specified packet shows on average: above it, the reported radius widens with sqrt(misfit / E0)
 # (wi2sar.doa.consistency). Chosen on the forest trial's training seeds 100..119 (design/mission_study.py choose:
 # the largest E0 whose radius90 holds the truth for >= 85 % of the located runs); the unseen seeds chose nothing.
-MISFIT_E0 = 2.0
+MISFIT_E0 = 0.5
 
 
 def analytic_template(params: ChannelParams = DEFAULT_PARAMS) -> Template:

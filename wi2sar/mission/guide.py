@@ -33,12 +33,12 @@ MAX_GUIDE_S = 240.0  # not located after this long: lost (reported not located),
 COAST_SPEED_MS, COAST_S = 1.0, 10.0  # a silent spell: on along the last bearing, slowly, for at most 10 s
 ORBIT_RADIUS_M, ORBIT_SPEED_MS, ORBIT_LAPS = 12.0, 2.0, 1.0  # circle the mean before locating (0: hover)
 STABLE_M, STABLE_S = 3.0, 10.0  # located only when the mean held within STABLE_M over STABLE_S (0: no check)
-MAX_MISFIT = 3.0  # located only when the packets agree with the mean (misfit at most this); a target lost with
+MAX_MISFIT = 6.0  # located only when the packets agree with the mean (misfit at most this); a target lost with
 # a larger misfit starts a fresh track. Chosen by design/mission_study.py choose-misfit on both trials' training
 # seeds (guided large area 105..109, forest 100..119; candidates off / 6 / 3 / 1.5)
-MAX_ORBIT_LAPS = 3.0  # circled the mean this many times without locating it: lost (the survey resumes). Chosen by
-# design/mission_study.py choose-laps on the same training seeds (candidates off / 3 / 2; they now tie there, so
-# it stays by the rule's last tie-break: it answers a phone circled for 240 s on ArduPilot SITL)
+MAX_ORBIT_LAPS = 2.0  # circled the mean this many times without locating it: lost (the survey resumes). Chosen by
+# design/mission_study.py choose-laps on the same training seeds (candidates off / 3 / 2); it answers a phone circled
+# for 240 s on ArduPilot SITL
 FRESH_S = HOLD_AFTER_S  # a target enters guidance only with a belief this recent
 REQUEUE_AFTER_S = 20.0  # a lost target may be approached again after this long (with a fresh belief)
 
