@@ -120,6 +120,35 @@ def test_packets_heard_on_no_antenna_add_nothing_and_do_not_move_the_drone(finde
     np.testing.assert_array_equal(mixed.last_drone_ned, pos[3])
 
 
+def test_a_track_keeps_the_finders_dtype_under_x64(finder):
+    """The tests run with x64 on, as every ``wi2sar`` process does: a track fed float64 drone positions keeps the
+    finder's float32 in every leaf of its state (a float64 state made every step float64, twice the time), and its
+    first estimate is the float64 state's to float32 precision."""
+    import jax
+
+    assert jax.config.jax_enable_x64
+    tpl, lay = finder
+    df = DirectionFinder(tpl, lay, noise=flat_noise(3.0))
+    rng = np.random.default_rng(11)
+    pos = np.c_[np.linspace(-40, 40, 6), np.linspace(0, 30, 6), np.full(6, -30.0)]  # float64
+    y, rot = _packets(df, np.array([30.0, 20.0]), pos, rng, 3.0)
+    tr = df.track(0.0)
+    for k in range(6):
+        e = tr.add(y[k:k + 1], rot[k:k + 1], pos[k:k + 1], float(k))
+    floats = [leaf for leaf in jax.tree_util.tree_leaves(tr.state) if jnp.issubdtype(leaf.dtype, jnp.floating)]
+    assert floats and all(leaf.dtype == df.np_dtype for leaf in floats), [leaf.dtype for leaf in floats]
+    st64 = fusion.init(pos[0, :2], pos[0], 0.0, 0.0, df.noise.prior_bins_deg, df.noise.prior_logp,
+                       df.fusion_params.cell_m, df.fusion_params.size)  # the old way: float64 positions
+    assert st64.logp.dtype == jnp.float64
+    _, pk = df.estimate_batch(y[:1], rot[:1])
+    rows = fusion.packet_rows(np.asarray(pk.ll), rot[:1], pos[:1], np.asarray(pk.n_heard), 0.0, df.np_dtype)
+    _, packed = fusion.step(st64, df.table.neigh, rows, df.fusion_params)
+    first = df.track(0.0).add(y[:1], rot[:1], pos[:1], 0.0)
+    f64, _ = fusion.unpack(packed)
+    np.testing.assert_allclose(first.mean_ne, f64.mean_ne, atol=1e-3)
+    assert e.packets == 6
+
+
 def test_padding_rows_leave_a_step_bit_for_bit_as_at_its_own_size(finder):
     """A step of 2..8 packets padded to 8 with unheard rows (Track's padding: one trace per size at startup, so 3
     and 4 have none of their own) gives the posterior and summary of the same packets at their own size, bit for
