@@ -439,10 +439,8 @@ def _md_gaps(rep: dict) -> list[str]:
     gu = rep.get("large_area_guided_unseen") or {}
     n_loc, n_ph = (gu.get("phones_located") or [0, 0])[:2]
     fo = rep.get("forest_unseen") or {}
-    forest_lost = (f"; the gate also costs the forest trial {fo['runs'] - fo['located']} of its {fo['runs']} victims "
-                   "(unseen seed 15: the packets' misfit 4.9-6.2 under the canopy, refused on five approaches, each "
-                   "ended after three laps of the orbit with radius90 2.4-3.7 m)"
-                   if fo and fo["located"] < fo["runs"] else "")
+    forest_lost = (f"; the gate also costs the forest trial {fo['runs'] - fo['located']} of its {fo['runs']} victims"
+                   if fo and fo["located"] < fo["runs"] else "")  # (why: read the unseen seed's decisions.jsonl)
     if fl and fl["over_100_m"]:
         far = (f"{len(fl['over_100_m'])} of the {fl['located']} located phones "
                f"({', '.join(f'{e:.0f}' for e in fl['over_100_m'])} m) is still reported more than 100 m off with a "

@@ -94,17 +94,11 @@ class Fused(NamedTuple):
     peak: jax.Array
 
 
-@functools.cache
-def _offsets(size: int, dtype) -> np.ndarray:
-    k = np.arange(size) - size // 2
-    n, e = np.meshgrid(k, k, indexing="ij")
-    return np.stack([n, e], axis=-1).astype(dtype)
-
-
 def cell_offsets(size: int, dtype=jnp.float32) -> np.ndarray:
-    """(S, S, 2) offsets of the cells from the centre, in cells (numpy, so they compile to a constant: computed
-    inside jit, XLA evaluates them on every call)."""
-    return _offsets(size, np.dtype(dtype))
+    """(S, S, 2) offsets of the cells from the centre, in cells: the grid's constant channels k_n, k_e
+    (:func:`_cell_channels`; numpy, so they compile to a constant: computed inside jit, XLA evaluates them on every
+    call)."""
+    return _cell_channels(size, np.dtype(dtype))[..., 1:3]
 
 
 def cells_ne(state: FusionState) -> jax.Array:
