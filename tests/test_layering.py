@@ -12,7 +12,7 @@ import pytest
 PKG = Path(__file__).resolve().parents[1] / "wi2sar"
 
 # The stages, lowest first. A module may import its own stage and any lower one, nothing higher.
-RANK = {"errors": 0, "tomlfile": 0, "frames": 0, "resources": 0, "cpu": 0, "spec": 0,
+RANK = {"errors": 0, "tomlfile": 0, "frames": 0, "resources": 0, "cpu": 0, "cache": 0, "spec": 0,
         "optics": 1, "template": 1,
         "array": 2, "doa": 2, "fabrication": 2,
         "runtime": 3,

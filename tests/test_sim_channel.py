@@ -141,7 +141,7 @@ def test_beam_table_cache_returns_the_computed_table(tmp_path, monkeypatch):
     tpl = Template(theta, phi, gain, {})
     look = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
     first = ch.Beam(look, tpl, step_deg=5.0)
-    assert list((tmp_path / "beam").glob("*.npy"))
+    assert list((tmp_path / "beam").glob("*.npz"))
     again = ch.Beam(look, tpl, step_deg=5.0)
     assert np.array_equal(first.table, again.table)
     assert np.array_equal(first.table, ch._beam_table(tpl, look, np.radians(5.0)))

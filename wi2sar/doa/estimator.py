@@ -34,7 +34,6 @@ through :func:`wi2sar.doa.grid.asin`, the posterior mean normalised after its su
 
 from __future__ import annotations
 
-from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -42,6 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from wi2sar.doa.grid import Neighbours, asin, fibonacci, fibonacci_size, neighbour_table
+from wi2sar.doa.programs import cached_jit, register_outputs
 from wi2sar.template.lookup import TemplateArrays, antenna_frames, gains_db, interp, template_arrays
 
 MISSING_DBM = -127.0  # the logs' "no reading" (-127, -128); anything <= this is missing
@@ -123,13 +123,13 @@ def make_beam(template, look_dirs_lens: np.ndarray, mount_rotation: np.ndarray |
     identity)."""
     rot = np.eye(3) if mount_rotation is None else np.asarray(mount_rotation, float)
     # one jitted program each (eager jnp would compile one small program per operation at every startup)
-    frames_lens = np.asarray(jax.jit(antenna_frames)(np.asarray(look_dirs_lens, float)))
+    frames_lens = np.asarray(cached_jit(antenna_frames)(np.asarray(look_dirs_lens, float)))
     frames = np.einsum("nij,kj->nik", frames_lens, rot)  # each frame row rotated into the body frame
     ta = template_arrays(template) if not isinstance(template, TemplateArrays) else template
     ta = TemplateArrays(jnp.asarray(ta.gain_db, dtype), jnp.asarray(ta.dtheta_rad, dtype))
     if ta.axisymmetric:
         z = np.linspace(-1.0, 1.0, KZ + 1)
-        v = np.asarray(jax.jit(interp)(ta, np.arccos(z).astype(dtype), np.zeros(z.size, dtype)), float)
+        v = np.asarray(cached_jit(interp)(ta, np.arccos(z).astype(dtype), np.zeros(z.size, dtype)), float)
         zg = np.concatenate([[2 * v[0] - v[1]], v, [2 * v[-1] - v[-2], 3 * v[-1] - 2 * v[-2]]])
         p0, p1, p2, p3 = zg[:-3], zg[1:-2], zg[2:-1], zg[3:]
         zc = np.stack([p1, 0.5 * (p2 - p0), 0.5 * (2 * p0 - 5 * p1 + 4 * p2 - p3), 0.5 * (3 * (p1 - p2) + p3 - p0)],
@@ -158,7 +158,7 @@ def make_table(beam: Beam, sigma_db: np.ndarray, offsets_db: np.ndarray, prior_b
     n = fibonacci_size(spacing_deg, BODY_MIN_EL_DEG)
     dirs_np = fibonacci(n, BODY_MIN_EL_DEG)
     dirs = jnp.asarray(dirs_np, dtype)
-    g = jax.jit(beam_gains)(beam, dirs) + jnp.asarray(np.asarray(offsets_db, float), dtype)
+    g = cached_jit(beam_gains)(beam, dirs) + jnp.asarray(np.asarray(offsets_db, float), dtype)
     bins = np.asarray(prior_bins_deg, float)
     step = float(np.mean(np.diff(bins))) if bins.size > 1 else 1.0
     if bins.size > 1 and not np.allclose(np.diff(bins), step):
@@ -299,7 +299,7 @@ def _estimate(table: Table, rss_dbm, floor_dbm, rot, params: Params, look_weight
     return Estimate(u, uw, jnp.where(none, jnp.nan, q), pk.n_heard), pk
 
 
-@partial(jax.jit, static_argnames=("params", "look_weight"))
+@cached_jit(static_argnames=("params", "look_weight"))
 def estimate_batch(table: Table, rss_dbm, floor_dbm, rot, params: Params = DEFAULT_PARAMS, look_weight: float = 1.0
                    ) -> tuple[Estimate, Packet]:
     """Packets rss_dbm (B, N) dBm (NaN / <= -127 missing), floors (B,) dBm (-inf: none), attitudes rot (B, 3, 3)
@@ -308,12 +308,15 @@ def estimate_batch(table: Table, rss_dbm, floor_dbm, rot, params: Params = DEFAU
     return _estimate(table, rss_dbm, floor_dbm, rot, params, look_weight)
 
 
-@partial(jax.jit, static_argnames=("params",))
+@cached_jit(static_argnames=("params",))
 def estimate_one(table: Table, rss_dbm, floor_dbm, rot, params: Params = DEFAULT_PARAMS) -> jax.Array:
     """The flight loop's call: one packet (N,), its floor (), attitude (3, 3) -> one (8,) array [u_body (3),
     u_world (3), quality, n_heard], so the caller converts to numpy once."""
     e, _ = _estimate(table, rss_dbm[None], jnp.asarray(floor_dbm)[None], rot[None], params)
     return jnp.concatenate([e.u_body[0], e.u_world[0], e.quality[:1], e.n_heard[:1].astype(e.quality.dtype)])
+
+
+register_outputs(Packet, Estimate)  # the programs' outputs (wi2sar.doa.programs)
 
 
 __all__ = ["Params", "Beam", "Table", "Packet", "Estimate", "make_beam", "beam_gains", "make_table", "usable",

@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from wi2sar.doa.grid import Neighbours, interpolate
+from wi2sar.doa.programs import register_outputs
 from wi2sar.doa.xla_options import jit_small_kernels
 
 
@@ -372,6 +373,9 @@ def radius_from(dist, mass: float = 0.9, floor_sigma: float = 0.0) -> float:
     r = r0 + (d[k] - r0) * (mass - lo) / max(cum[k] - lo, 1e-300)
     q = np.sqrt(-2.0 * np.log(1.0 - mass))  # the Rayleigh quantile: 2.146 for 90 %
     return float(np.sqrt(r * r + (q * cell) ** 2 / 12.0 + (q * floor_sigma) ** 2))
+
+
+register_outputs(FusionState, Fused)  # the programs' outputs (wi2sar.doa.programs)
 
 
 __all__ = ["FusionParams", "FusionState", "Fused", "init", "update", "step", "unpack", "summary", "regrid",

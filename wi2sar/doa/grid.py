@@ -98,14 +98,23 @@ class Neighbours(NamedTuple):
 def neighbour_table(dirs: np.ndarray, step_deg: float = 2.0, min_el_deg: float = -60.0, dtype=jnp.float32
                     ) -> Neighbours:
     """Build :class:`Neighbours` for grid ``dirs`` (G, 3) over depressions >= ``min_el_deg`` (scipy's KD-tree,
-    once). A 2-degree raster of a 6-degree grid: small enough to stay in cache for the fusion's gathers."""
-    from scipy.spatial import cKDTree
+    once, kept in the user's cache, :mod:`wi2sar.cache`: importing scipy.spatial alone took 0.3 s of a mission's
+    startup). A 2-degree raster of a 6-degree grid: small enough to stay in cache for the fusion's gathers."""
+    from wi2sar import cache
 
     el = np.radians(np.arange(min_el_deg, 90.0 + 1e-9, step_deg))
     az = np.radians(np.arange(0.0, 360.0, step_deg))
-    e, a = np.meshgrid(el, az, indexing="ij")
-    q = dir_from_azel(a.ravel(), e.ravel())
-    dist, idx = cKDTree(np.asarray(dirs, float)).query(q, k=3)
+
+    def nearest() -> tuple[np.ndarray, np.ndarray]:
+        from scipy.spatial import cKDTree
+
+        e, a = np.meshgrid(el, az, indexing="ij")
+        q = dir_from_azel(a.ravel(), e.ravel())
+        dist, idx = cKDTree(np.asarray(dirs, float)).query(q, k=3)
+        return dist, idx
+
+    dirs64 = np.asarray(dirs, float)
+    dist, idx = cache.cached_arrays("neighbours", cache.content_key(b"neighbours-v1", dirs64, el, az), nearest)
     w = 1.0 / np.maximum(dist, 1e-6) ** 2
     w = w / w.sum(axis=1, keepdims=True)
     shape = (el.size, az.size, 3)

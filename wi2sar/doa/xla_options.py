@@ -30,34 +30,18 @@ def supported(options: tuple[tuple[str, str], ...]) -> dict:
     return opts
 
 
-class _Lazy:
-    """``jax.jit(fun, compiler_options=..., **kwargs)`` built on the first call."""
+def jit_small_kernels(fun=None, static_argnames: tuple[str, ...] = ()):
+    """``jax.jit`` with :data:`SMALL_KERNELS` (where supported), its programs traced once per content
+    (:class:`wi2sar.doa.programs.CachedJit`); use as ``@jit_small_kernels(static_argnames=...)`` or
+    ``jit_small_kernels(fun)``."""
+    from wi2sar.doa.programs import CachedJit
 
-    def __init__(self, fun, options: dict, kwargs: dict):
-        self._fun, self._options, self._kwargs = fun, tuple(sorted(options.items())), kwargs
-        self._jitted = None
-        functools.update_wrapper(self, fun)
+    def options() -> dict:
+        return supported(tuple(sorted(SMALL_KERNELS.items())))
 
-    def _get(self):
-        if self._jitted is None:
-            import jax
-
-            self._jitted = jax.jit(self._fun, compiler_options=supported(self._options) or None, **self._kwargs)
-        return self._jitted
-
-    def __call__(self, *args, **kwargs):
-        return self._get()(*args, **kwargs)
-
-    def lower(self, *args, **kwargs):
-        return self._get().lower(*args, **kwargs)
-
-
-def jit_small_kernels(fun=None, **kwargs):
-    """``jax.jit`` with :data:`SMALL_KERNELS` (where supported); use as ``@jit_small_kernels(static_argnames=...)``
-    or ``jit_small_kernels(fun)``."""
     if fun is None:
-        return lambda f: _Lazy(f, SMALL_KERNELS, kwargs)
-    return _Lazy(fun, SMALL_KERNELS, kwargs)
+        return lambda f: CachedJit(f, tuple(static_argnames), options)
+    return CachedJit(fun, tuple(static_argnames), options)
 
 
 __all__ = ["jit_small_kernels", "supported", "SMALL_KERNELS"]

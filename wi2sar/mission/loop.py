@@ -68,8 +68,10 @@ def enable_compile_cache() -> str | None:
 
     if jax.config.jax_compilation_cache_dir:
         return jax.config.jax_compilation_cache_dir
-    base = os.environ.get("WI2SAR_CACHE", str(Path.home() / ".cache" / "wi2sar"))
-    path = os.environ.get("WI2SAR_JAX_CACHE", base if base.lower() == "off" else str(Path(base) / "jax"))
+    from wi2sar.cache import cache_dir
+
+    base = cache_dir("jax")
+    path = os.environ.get("WI2SAR_JAX_CACHE", "off" if base is None else str(base))
     if path.lower() == "off":
         return None
     try:
@@ -166,14 +168,15 @@ def _build(sc: Scenario, out_dir: str | Path, seed: int | None, vehicle: str, ti
         est.warm_up()
         return est
 
-    # built and compiled while the world and the other parts are built (the world's tables are NumPy, XLA work
-    # and tracing interleave with it on a second core): joined before anything connects
+    # the world's lens is not the estimator's template: the same template plus this world's own beam errors, and
+    # the hardware's calibrated per-antenna offsets (the ones the estimator's noise model corrects). Built before
+    # the estimator starts compiling: its beam errors are NumPy in ~200 short calls, each waiting for the GIL
+    # while the estimator's tracing holds it (0.2-0.3 s alone took 0.9-1.6 s beside it)
+    source = radio if radio is not None else RadioWorld(sc, layout, seed, template=template,
+                                                        offsets_db=noise.bias_for(layout.tags))
+    # built and compiled while the other parts are built: joined before anything connects
     warming = _background(estimator)
     try:
-        # the world's lens is not the estimator's template: the same template plus this world's own beam errors, and
-        # the hardware's calibrated per-antenna offsets (the ones the estimator's noise model corrects)
-        source = radio if radio is not None else RadioWorld(sc, layout, seed, template=template,
-                                                            offsets_db=noise.bias_for(layout.tags))
         # a real flight (live radios or an external autopilot) writes every line at once; the simulated one, at 100x
         # real time, gathers them for a quarter of a wall second (flushed on every exit path below)
         simulated = radio is None and vehicle == "sim"

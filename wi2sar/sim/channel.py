@@ -155,9 +155,7 @@ def _beam_table(template, look_dirs: np.ndarray, step_rad: float) -> np.ndarray:
 def _error_table(shape: tuple, step_rad: float, std_db: float, corr_deg: float, seed: int,
                  coarse_deg: float = 3.0) -> np.ndarray:
     """(A, E, N) static beam errors on the table's (az, el) grid: :func:`wi2sar.sim.lens.error_field` on a
-    ``coarse_deg`` grid (the field is smooth over tens of degrees), interpolated to the table's."""
-    from scipy.interpolate import RegularGridInterpolator
-
+    ``coarse_deg`` grid (the field is smooth over tens of degrees), interpolated bilinearly to the table's."""
     from wi2sar.frames import dir_from_azel
     from wi2sar.sim.lens import error_field
 
@@ -167,10 +165,30 @@ def _error_table(shape: tuple, step_rad: float, std_db: float, corr_deg: float, 
     aa, ee = np.meshgrid(az, el, indexing="ij")
     coarse = error_field(dir_from_azel(aa, ee), shape[2], std_db, corr_deg, seed, features=2048)
     fine_az = np.arange(shape[0]) * step_rad
-    fine_el = -np.pi / 2 + np.arange(shape[1]) * step_rad
-    fa, fe = np.meshgrid(fine_az, np.minimum(fine_el, el[-1]), indexing="ij")
-    interp = RegularGridInterpolator((az, el), coarse)
-    return interp(np.stack([fa, fe], axis=-1))
+    fine_el = np.minimum(-np.pi / 2 + np.arange(shape[1]) * step_rad, el[-1])
+    return grid_bilinear(coarse, az, el, fine_az, fine_el)
+
+
+def grid_bilinear(values: np.ndarray, x: np.ndarray, y: np.ndarray, xq: np.ndarray, yq: np.ndarray) -> np.ndarray:
+    """Bilinear interpolation of ``values`` (X, Y, ...) on the ascending grid (x, y) at every pair of ``xq`` (P,)
+    and ``yq`` (Q,) inside it: (P, Q, ...). The arithmetic of ``scipy.interpolate.RegularGridInterpolator``'s
+    linear method, term for term (the same float64 results), without importing scipy.interpolate (0.4-1 s of a
+    mission's startup)."""
+    def cell(g: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if np.any(q < g[0]) or np.any(q > g[-1]):
+            raise ValueError("grid_bilinear: a query lies outside the grid")
+        i = np.clip(np.searchsorted(g, q, side="right") - 1, 0, len(g) - 2)  # g[i] <= q < g[i + 1] (last: closed)
+        return i, (q - g[i]) / (g[i + 1] - g[i])
+
+    (i, wx), (j, wy) = cell(np.asarray(x, float), np.asarray(xq, float)), cell(np.asarray(y, float),
+                                                                                 np.asarray(yq, float))
+    i, j = i[:, None], j[None, :]
+    wx, wy = wx[:, None], wy[None, :]
+    extra = (None,) * (values.ndim - 2)
+    value = 0.0 + values[i, j] * ((1 - wx) * (1 - wy))[(...,) + extra]  # RGI's vertex order and sum order
+    value = value + values[i, j + 1] * ((1 - wx) * wy)[(...,) + extra]
+    value = value + values[i + 1, j] * (wx * (1 - wy))[(...,) + extra]
+    return value + values[i + 1, j + 1] * (wx * wy)[(...,) + extra]
 
 
 def _beam_key(template, look_dirs: np.ndarray, step_deg: float) -> str:
@@ -185,28 +203,11 @@ def _beam_key(template, look_dirs: np.ndarray, step_deg: float) -> str:
 
 
 def _cached(key: str, compute) -> np.ndarray:
-    """``compute()`` once per content key, kept as .npy under ``WI2SAR_CACHE`` (default ``~/.cache/wi2sar``;
-    ``off`` disables): a mission's startup should not re-tabulate the same beam every run."""
-    import os
-    from pathlib import Path
+    """``compute()`` once per content key, kept in the user's cache (:mod:`wi2sar.cache`): a mission's startup
+    should not re-tabulate the same beam every run."""
+    from wi2sar.cache import cached_arrays
 
-    root = os.environ.get("WI2SAR_CACHE", str(Path.home() / ".cache" / "wi2sar"))
-    if root.lower() == "off":
-        return compute()
-    path = Path(root) / "beam" / f"{key}.npy"
-    try:
-        return np.load(path)
-    except (OSError, ValueError):
-        pass
-    table = compute()
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".{os.getpid()}.tmp.npy")
-        np.save(tmp, table)
-        os.replace(tmp, path)
-    except OSError:
-        pass
-    return table
+    return cached_arrays("beam", key, lambda: (compute(),))[0]
 
 
 class ShadowField:

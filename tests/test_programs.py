@@ -1,0 +1,142 @@
+"""Traced programs kept across processes (wi2sar.doa.programs): the same answers as jax.jit, loaded without tracing."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+from wi2sar import resources
+from wi2sar.array import load_layout
+from wi2sar.doa import estimator as est
+from wi2sar.doa import fusion, programs
+from wi2sar.doa.finder import DirectionFinder
+from wi2sar.template.format import load_template
+
+# one fusion step of a fresh track, in a process of its own: prints the step's summary and how often the fusion's
+# Python was traced (the step's body calls fusion._step while it is traced, never when a kept program runs)
+_CHILD = r"""
+import json, numpy as np
+from wi2sar import resources
+from wi2sar.array import load_layout
+from wi2sar.doa import fusion
+from wi2sar.doa.estimator import Packet
+from wi2sar.doa.finder import DirectionFinder
+from wi2sar.template.format import load_template
+traced = [0]
+inner = fusion._step
+def counting(*a, **k):
+    traced[0] += 1
+    return inner(*a, **k)
+fusion._step = counting
+df = DirectionFinder(load_template(resources.template_path("wifi-5g-15cm-measured")),
+                     load_layout(resources.layout_path("paper-2024")))
+_, pk = df.estimate_batch(np.linspace(-80.0, -55.0, df.layout.n)[None])
+tr = df.track(0.0)
+e = tr.add_packets(pk, np.eye(3)[None], np.array([[5.0, -3.0, -30.0]]), 1.0)
+print(json.dumps({"traced": traced[0], "mean_ne": np.asarray(e.mean_ne, float).tolist(),
+                  "u_world": np.asarray(e.u_world, float).tolist(), "quality": float(e.quality)}))
+"""
+
+
+def _child(cache_dir) -> dict:
+    env = dict(os.environ, WI2SAR_CACHE=str(cache_dir), JAX_ENABLE_X64="1")
+    p = subprocess.run([sys.executable, "-c", _CHILD], capture_output=True, text=True, env=env, check=True)
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+@pytest.fixture(scope="module")
+def finder():
+    return DirectionFinder(load_template(resources.template_path("wifi-5g-15cm-measured")),
+                           load_layout(resources.layout_path("paper-2024")))
+
+
+def test_a_second_process_runs_the_kept_program_without_tracing_and_gets_the_same_answer(tmp_path):
+    first = _child(tmp_path)
+    assert first["traced"] >= 1  # an empty cache: traced (the count can see a trace)
+    assert any(p.suffix == ".bin" for p in (tmp_path / "programs").iterdir())
+    second = _child(tmp_path)
+    assert second["traced"] == 0  # loaded, not traced
+    assert second["mean_ne"] == first["mean_ne"] and second["u_world"] == first["u_world"]
+    assert second["quality"] == first["quality"]
+
+
+def test_kept_programs_answer_as_jax_jit_bit_for_bit(finder, tmp_path, monkeypatch):
+    monkeypatch.setenv("WI2SAR_CACHE", str(tmp_path))
+    rng = np.random.default_rng(3)
+    rss = rng.uniform(-90.0, -50.0, (8, finder.layout.n))
+    rss[rng.random(rss.shape) < 0.3] = np.nan
+    floor, rot = np.full(8, -95.0), np.broadcast_to(np.eye(3), (8, 3, 3))
+    kept = programs.CachedJit(est.estimate_batch._fun, ("params", "look_weight"))
+    plain = jax.jit(est.estimate_batch._fun, static_argnames=("params", "look_weight"))
+    for lw in (1.0, 0.5):
+        a = jax.tree_util.tree_leaves(kept(finder.table, rss, floor, rot, est.DEFAULT_PARAMS, look_weight=lw))
+        b = jax.tree_util.tree_leaves(plain(finder.table, rss, floor, rot, est.DEFAULT_PARAMS, look_weight=lw))
+        assert len(a) == len(b)
+        for x, y in zip(a, b, strict=True):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert len(list((tmp_path / "programs").glob("*.bin"))) == 2  # one program per static look weight
+
+    _, pk = finder.estimate_batch(rss, rot)
+    pos = np.c_[rng.uniform(-40, 40, 8), rng.uniform(-40, 40, 8), np.full(8, -30.0)]
+    st = fusion.init(pos[0, :2], pos[0], 0.0, 0.0, finder.noise.prior_bins_deg, finder.noise.prior_logp, 10.0, 49)
+    rows = fusion.packet_rows(np.asarray(pk.ll), rot, pos, np.asarray(pk.n_heard), 1.0, np.float32)
+    p = finder.fusion_params
+    step = programs.CachedJit(fusion.step._fun, ("params",), fusion.step._options_fn)
+    plain_step = jax.jit(fusion.step._fun, static_argnames=("params",), compiler_options=fusion.step._options())
+    a = jax.tree_util.tree_leaves(step(st, finder.table.neigh, rows, p))
+    b = jax.tree_util.tree_leaves(plain_step(st, finder.table.neigh, rows, params=p))
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_a_source_change_is_a_new_program_and_traced_calls_use_jit(finder, tmp_path, monkeypatch):
+    monkeypatch.setenv("WI2SAR_CACHE", str(tmp_path))
+    rss = np.linspace(-85.0, -60.0, finder.layout.n)[None]
+    args = (finder.table, rss, np.full(1, -95.0), np.eye(3)[None])
+    programs.CachedJit(est.estimate_batch._fun, ("params", "look_weight"))(*args)
+    monkeypatch.setattr(programs, "_source_digest", lambda: "an edited wi2sar")
+    programs.CachedJit(est.estimate_batch._fun, ("params", "look_weight"))(*args)
+    assert len(list((tmp_path / "programs").glob("*.bin"))) == 2
+
+    # under grad (the layout optimizer differentiates through the estimator) the call is jax.jit's, not a program
+    kept = programs.CachedJit(est.estimate_batch._fun, ("params", "look_weight"))
+
+    def loss(offset):
+        return kept(finder.table, rss + offset, np.full(1, -95.0), np.eye(3)[None])[0].quality.sum()
+
+    g = jax.grad(loss)(0.0)
+    eps = 1e-2
+    fd = (loss(eps) - loss(-eps)) / (2 * eps)
+    assert np.isfinite(float(g)) and abs(float(g) - float(fd)) < 1e-2 + 0.05 * abs(float(fd))
+
+
+def test_with_caching_off_nothing_is_kept_and_the_answer_is_the_same(finder, tmp_path, monkeypatch):
+    rss = np.linspace(-85.0, -60.0, finder.layout.n)[None]
+    args = (finder.table, rss, np.full(1, -95.0), np.eye(3)[None])
+    monkeypatch.setenv("WI2SAR_CACHE", str(tmp_path))
+    on = programs.CachedJit(est.estimate_batch._fun, ("params", "look_weight"))(*args)
+    monkeypatch.setenv("WI2SAR_CACHE", "off")
+    off = programs.CachedJit(est.estimate_batch._fun, ("params", "look_weight"))(*args)
+    for x, y in zip(jax.tree_util.tree_leaves(on), jax.tree_util.tree_leaves(off), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert not (tmp_path / "off").exists() and len(list((tmp_path / "programs").glob("*.bin"))) == 1
+
+
+def test_the_neighbour_table_read_back_from_the_cache_is_the_one_computed(tmp_path, monkeypatch):
+    from wi2sar.doa.grid import fibonacci, neighbour_table
+
+    dirs = fibonacci(400, -60.0)
+    monkeypatch.setenv("WI2SAR_CACHE", "off")
+    fresh = neighbour_table(dirs)
+    monkeypatch.setenv("WI2SAR_CACHE", str(tmp_path))
+    first, again = neighbour_table(dirs), neighbour_table(dirs)
+    assert len(list((tmp_path / "neighbours").glob("*.npz"))) == 1
+    for a, b, c in zip(fresh, first, again, strict=True):
+        assert np.array_equal(np.asarray(a), np.asarray(b)) and np.array_equal(np.asarray(a), np.asarray(c))
+    assert not np.array_equal(np.asarray(neighbour_table(dirs[::-1]).idx), np.asarray(first.idx))
