@@ -334,3 +334,48 @@ def test_the_snapshots_after_the_last_decision_are_logged_too(tmp_path, root):
     last = times[-1]
     after = [s for s in snaps if s["fused_t_s"] > last + 1e-6]
     assert after and all(last - 1.0 < s["t_exact"] <= res["sim_seconds"] for s in after)
+
+
+def test_the_world_in_a_process_of_its_own_flies_the_same_mission_bit_for_bit(tmp_path, root):
+    """With the radio world stepped in its own process, overlapping the vehicle's ticks (wi2sar.sim.world_process),
+    the mission is the one flown with the world in this process: every log line (wall-clock stamps aside), every
+    NIC's capture file and the targets."""
+    import re
+
+    from wi2sar.mission.loop import run_mission
+    from wi2sar.sim.scenario import load_scenario
+
+    sc = load_scenario(root / "design" / "scenarios" / "paper-forest-trial.toml")
+    here = run_mission(sc, tmp_path / "here", seed=2, progress=False, write_pictures=False, world_process=False)
+    apart = run_mission(sc, tmp_path / "apart", seed=2, progress=False, write_pictures=False, world_process=True)
+    assert (here["world_process"], apart["world_process"]) == (False, True)
+    assert here["targets"] == apart["targets"] and here["targets"][0]["proven"]
+    assert here["counters"] == apart["counters"] and here["flight"] == apart["flight"]
+
+    def lines(path):
+        return [re.sub(r'"wall_s":[0-9.e-]+,?|tcp:127\.0\.0\.1:[0-9]+', "", x) for x in path.read_text().splitlines()]
+
+    for name in ("mission.jsonl", "decisions.jsonl", "snapshots.jsonl", "telemetry.jsonl"):
+        assert lines(tmp_path / "here" / name) == lines(tmp_path / "apart" / name), name
+    nics = sorted(p.name for p in (tmp_path / "here" / "nic").iterdir())
+    assert len(nics) >= 6 and nics == sorted(p.name for p in (tmp_path / "apart" / "nic").iterdir())
+    for name in nics:
+        assert (tmp_path / "here" / "nic" / name).read_bytes() == (tmp_path / "apart" / "nic" / name).read_bytes()
+
+
+def test_a_world_that_fails_in_its_process_is_an_error_here_and_the_process_ends(root):
+    from wi2sar.array import load_layout
+    from wi2sar.sim.scenario import load_scenario
+    from wi2sar.sim.world import Pose
+    from wi2sar.sim.world_process import WorldProcess
+
+    sc = load_scenario(root / "design" / "scenarios" / "paper-forest-trial.toml")
+    layout = load_layout(sc.resolve(sc.drone.layout))
+    wp = WorldProcess(sc, layout, 0, template="not a template")  # the child's RadioWorld cannot read it
+    assert len(wp.nic_ids) == len(wp.bssids) >= 2  # the layout's NICs, known before the world is built
+    with pytest.raises(RuntimeError, match="radio world process: .*Error"):
+        wp.step(0.0, 0.2, Pose(np.zeros(3), np.eye(3)))
+    wp.close()
+    assert wp._proc.poll() is not None
+    with pytest.raises(RuntimeError, match="AttributeError"):  # again, at once: not waiting on a broken child
+        _ = wp.stations

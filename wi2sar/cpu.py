@@ -7,7 +7,8 @@ than the program itself: ``wi2sar bench mission`` ran 119-124x real time pinned 
 unpinned, in alternating runs (estimator 0.70 against 1.02 s, fusion 1.46 against 1.89 s of the loop), with the
 same decisions. Only the simulated path pins (a live flight's process tree, hostapd included, is left alone),
 and the previous affinity is restored afterwards. ``WI2SAR_PIN=0`` turns it off; ``WI2SAR_CPU`` names the CPU
-(``wi2sar simulate`` gives each worker its own).
+(``wi2sar simulate`` gives each worker its own). The mission's radio world, when it runs in a process of its own
+(:mod:`wi2sar.sim.world_process`), is pinned to another CPU.
 """
 
 from __future__ import annotations

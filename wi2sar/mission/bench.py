@@ -12,7 +12,9 @@ timed from its start to its exit (Python and JAX imports, pictures and report fi
 the paper's large-area search (five phones, bystanders, 2 m/s) with 100 m legs so the
 plan outlasts 15 minutes; the report says where the loop's time goes (radio world, parsing + handshake +
 aggregation, estimator, fusion, checks + decisions, vehicle + MAVLink), in wall and in CPU seconds; the sections
-cover the whole loop.
+cover the whole loop. With the radio world in a process of its own (``world_process``, where a second CPU is free:
+:mod:`wi2sar.sim.world_process`), "radio source" is the loop's wait for the world's steps (and their transfer),
+not the world's own time, which overlaps the vehicle's ticks and the frame path.
 """
 
 from __future__ import annotations
@@ -67,6 +69,7 @@ def run(args) -> dict:
         "x_real_time_cpu": r["speedup_cpu"],
         "load_average_1min": round(os.getloadavg()[0], 2),
         "cpu": r.get("cpu"),
+        "world_process": r.get("world_process"),
         "x_real_time_with_startup": round(r["sim_seconds"] / max(r["wall_seconds"], 1e-9), 1),
         "time_share": {k: round(v / max(loop_s, 1e-9), 3) for k, v in loop.items()},
         "time_s": r["time_s"],

@@ -103,7 +103,9 @@ class _Worker:
 
         flight_client()  # the first mission starts this worker's JAX client as ``wi2sar mission`` does
 
-        return run_mission(sc, Path(out) / f"seed-{seed:04d}", seed=seed, progress=False, write_pictures=pictures)
+        # each worker flies on a CPU of its own: its radio world in this process too (wi2sar.sim.world_process)
+        return run_mission(sc, Path(out) / f"seed-{seed:04d}", seed=seed, progress=False, write_pictures=pictures,
+                           world_process=False)
 
 
 def _worker_env() -> dict[str, str]:

@@ -86,7 +86,7 @@ def enable_compile_cache() -> str | None:
 def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehicle: str = "sim",
                 speed: float | None = None, progress: bool = True, tick_s: float = 0.2,
                 decide_s: float = 1.0, write_pictures: bool = True, explore_rate_hz: float = 2.0,
-                radio=None, limits=None, settings=None) -> dict:
+                radio=None, limits=None, settings=None, world_process: bool | None = None) -> dict:
     """Fly one mission; returns the JSON-able result (see ``wi2sar mission --help``).
 
     The parts are built first (:func:`_build`), then flown (:func:`_fly`). A fully simulated mission (built-in
@@ -99,16 +99,29 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
     ``radio``: None = the simulated ``RadioWorld``; else a source with its interface (:mod:`wi2sar.mission.sources`:
     live monitor capture + hostapd, or recorded per-NIC pcapng) -- everything after the frame bytes is the same.
     ``settings``: :class:`wi2sar.runtime.onboard.RuntimeSettings` (aggregation timeout, ring sizes; default: the
-    source's, else the defaults)."""
+    source's, else the defaults). ``world_process``: a fully simulated mission's radio world in a process of its
+    own (:mod:`wi2sar.sim.world_process`), each step computed while the vehicle flies the ticks that decide
+    nothing; None: where a second CPU is free for it (a campaign's workers each fly on one CPU: False). The
+    same decisions either way."""
     from wi2sar import cpu
 
-    parts = _build(sc, out_dir, seed, vehicle, tick_s, decide_s, radio, settings)
-    token = cpu.pin() if vehicle == "sim" and radio is None else None
+    simulated = vehicle == "sim" and radio is None
+    if world_process is None:
+        from wi2sar.sim.world_process import available
+
+        world_process = simulated and available()
+    parts = _build(sc, out_dir, seed, vehicle, tick_s, decide_s, radio, settings, world_process and simulated)
+    token = cpu.pin() if simulated else None
     try:
+        if token is not None and hasattr(parts.source, "pin_away"):
+            parts.source.pin_away(token[0])
         result = _fly(parts, vehicle, speed, progress, tick_s, decide_s, write_pictures, explore_rate_hz, limits)
     finally:
         cpu.unpin(token)
+        if hasattr(parts.source, "step_begin"):
+            parts.source.close()
     result["cpu"] = token[0] if token is not None else None
+    result["world_process"] = hasattr(parts.source, "step_begin")
     return result
 
 
@@ -133,7 +146,7 @@ class _Parts(NamedTuple):
 
 
 def _build(sc: Scenario, out_dir: str | Path, seed: int | None, vehicle: str, tick_s: float, decide_s: float, radio,
-           settings) -> _Parts:
+           settings, world_process: bool = False) -> _Parts:
     """The parts of a mission (see :func:`run_mission`), the jitted estimator and fusion compiled."""
     import jax  # noqa: F401 -- import before timing (first import is slow)
 
@@ -169,11 +182,18 @@ def _build(sc: Scenario, out_dir: str | Path, seed: int | None, vehicle: str, ti
         return est
 
     # the world's lens is not the estimator's template: the same template plus this world's own beam errors, and
-    # the hardware's calibrated per-antenna offsets (the ones the estimator's noise model corrects). Built before
-    # the estimator starts compiling: its beam errors are NumPy in ~200 short calls, each waiting for the GIL
-    # while the estimator's tracing holds it (0.2-0.3 s alone took 0.9-1.6 s beside it)
-    source = radio if radio is not None else RadioWorld(sc, layout, seed, template=template,
-                                                        offsets_db=noise.bias_for(layout.tags))
+    # the hardware's calibrated per-antenna offsets (the ones the estimator's noise model corrects). In this
+    # process, built before the estimator starts compiling: its beam errors are NumPy in ~200 short calls, each
+    # waiting for the GIL while the estimator's tracing holds it (0.2-0.3 s alone took 0.9-1.6 s beside it); in a
+    # world process, built there while this one compiles
+    if radio is not None:
+        source = radio
+    elif world_process:
+        from wi2sar.sim.world_process import WorldProcess
+
+        source = WorldProcess(sc, layout, seed, template=template, offsets_db=noise.bias_for(layout.tags))
+    else:
+        source = RadioWorld(sc, layout, seed, template=template, offsets_db=noise.bias_for(layout.tags))
     # built and compiled while the other parts are built: joined before anything connects
     warming = _background(estimator)
     try:
@@ -189,11 +209,19 @@ def _build(sc: Scenario, out_dir: str | Path, seed: int | None, vehicle: str, ti
         splan, items = survey(sc, spacing)  # the flight stage's survey, flown as a MAVLink mission in AUTO
         plan = np.c_[splan.waypoints_ne_m, np.full(len(splan.waypoints_ne_m), -sc.drone.alt_m)]
         ground_down_m = -sc.area.terrain_height_m
-    finally:
+        # the vehicle link's modules (their MAVLink dialects: ~0.2 s) imported while the estimator compiles
+        import wi2sar.flight.link  # noqa: F401
+        if vehicle == "sim":
+            import wi2sar.sim.mavlink_server  # noqa: F401
         futures.wait([warming])  # an error above does not leave XLA compiling while it unwinds
-    # the compiles done before connecting: an external autopilot's link is not left unread (and the vehicle not
-    # hovering unattended) while XLA compiles
-    estimation = warming.result()  # re-raises the estimator's error (a bad mount rotation is a UserError)
+        # the compiles done before connecting: an external autopilot's link is not left unread (and the vehicle not
+        # hovering unattended) while XLA compiles
+        estimation = warming.result()  # re-raises the estimator's error (a bad mount rotation is a UserError)
+    except BaseException:
+        futures.wait([warming])
+        if world_process and radio is None:
+            source.close()  # the world's process ends with the mission that failed to start
+        raise
 
     rec.event("start", 0.0, scenario=sc.meta.name, source=sc.source, seed=seed, vehicle=vehicle, beam=beam_desc,
               layout=str(sc.resolve(sc.drone.layout)), template=beam_desc, tick_s=tick_s, decide_s=decide_s,
@@ -299,6 +327,8 @@ def _fly(parts: _Parts, vehicle: str, speed: float | None, progress: bool, tick_
     restore_gc = flight_gc()  # startup's objects are permanent; frames and messages are short-lived
     end_reason, world_end, next_decide, counters = "duration", 0.0, 0.0, defaultdict(int)
     pending: list = []  # (snapshot, listening antennas) selected since the last estimation
+    ahead = hasattr(source, "step_begin")  # the world steps in its own process (a tick's vehicle may fly meanwhile)
+    inflight = False  # the world's step of this tick already requested (by the tick before)
     bar = _bar(progress, sc)
     try:
         while True:  # --- the loop: the clock, and the parts in the paper's order
@@ -313,27 +343,46 @@ def _fly(parts: _Parts, vehicle: str, speed: float | None, progress: bool, tick_
             tw = timer.mark()
             pos_true, rot_true = veh.truth_pose()  # the world (radio propagation) only, never a decision
             t_from = world_end if 0.0 <= rel_t - world_end < 5.0 else rel_t  # mode changes advance the clock
-            caps = source.step(t_from, rel_t + tick_s, Pose(pos_true, rot_true))
+            due = rel_t >= next_decide - 0.5 * tick_s  # the tick nearest the due time (sums of ticks drift)
+            # with the world in a process of its own (wi2sar.sim.world_process) its steps overlap the loop: a tick that
+            # decides nothing needs none of its frames to fly its vehicle tick, so it flies it while the world
+            # computes (what the vehicle reports, and the link's state, read first, as the tick reads them); and the
+            # next tick's step is requested as soon as the vehicle has moved, while this tick's frames are processed
+            early = ahead and not due
+            if not ahead:
+                caps = source.step(t_from, rel_t + tick_s, Pose(pos_true, rot_true))
+            elif not inflight:
+                source.step_begin(t_from, rel_t + tick_s, Pose(pos_true, rot_true))
+            elif source.requested != (t_from, rel_t + tick_s):  # what the tick before asked for is this tick's
+                raise RuntimeError(f"world step asked for {source.requested}, the tick is {(t_from, rel_t + tick_s)}")
             world_end = rel_t + tick_s
             watch.update(rel_t, pos_true)
             tw = timer.add("radio source", tw)
+            if early:
+                rep, vstate = veh.reported(), health.read(veh)
+                veh.advance(tick_s)
+                tw = timer.add("vehicle + MAVLink", tw)
+            if ahead:
+                caps = source.step_end()
+                inflight = early and _step_ahead(source, veh, t0, sc.meta.duration_s, world_end, tick_s)
+                tw = timer.add("radio source", tw)
             rec.captures(caps, t_from)
             tw = timer.add("nic recording", tw)
             ev = pipeline.push(caps, rel_t + tick_s, _hostapd(source, rec, rel_t))
             rec.kept(ev.kept)
             health.frames(rel_t, ev, tracks, pipeline)
             tw = timer.add("parse + handshake + aggregate", tw)
-            rep = veh.reported()
+            if not early:
+                rep = veh.reported()
             if rep.pos_ned is not None:
                 poses.add(rel_t, rep.pos_ned)
             listening = pipeline.listening()
             pending += ((s, listening) for s in _select(ev.snapshots, tracks, guide, explore_rate_hz, counters))
-            due = rel_t >= next_decide - 0.5 * tick_s  # the tick nearest the due time (sums of ticks drift)
             if due and pending:  # estimation at the decisions' cadence: the beliefs are read only there
                 _estimate(estimation, pending, poses, tracks, rec, rel_t)
                 pending = []
             tw = timer.add("estimator + fusion", tw)
-            ok = health.vehicle(rel_t, veh)
+            ok = health.vehicle(rel_t, vstate if early else health.read(veh))
             if due and rep.pos_ned is not None and ok:  # --- decisions, from reports and beliefs
                 next_decide = rel_t + decide_s
                 why = guide.decide(rel_t, rep)
@@ -341,8 +390,12 @@ def _fly(parts: _Parts, vehicle: str, speed: float | None, progress: bool, tick_
                     end_reason = why
                     break
             tw = timer.add("checks + decisions", tw)
-            veh.advance(tick_s)
-            tw = timer.add("vehicle + MAVLink", tw)
+            if not early:
+                veh.advance(tick_s)
+                tw = timer.add("vehicle + MAVLink", tw)
+                if ahead:
+                    inflight = _step_ahead(source, veh, t0, sc.meta.duration_s, world_end, tick_s)
+                    tw = timer.add("radio source", tw)
             if speed:
                 lag = (veh.now() - t0) / speed - (time.perf_counter() - wall_loop0)
                 if lag > 0:
@@ -412,6 +465,20 @@ def _bar(progress: bool, sc):
 
     return tqdm(total=int(sc.meta.duration_s), unit="sim s", file=sys.stderr, leave=False,
                 desc=f"mission {sc.meta.name}")
+
+
+def _step_ahead(source, veh, t0: float, duration_s: float, world_end: float, tick_s: float) -> bool:
+    """Request the next tick's world step now, as that tick would request it (its pose and times: the vehicle is
+    where the next tick starts), unless the loop ends there; returns whether it was requested."""
+    from wi2sar.sim.world import Pose
+
+    rel_t = veh.now() - t0
+    if rel_t >= duration_s or veh.stop_reason() is not None:
+        return False
+    pos_true, rot_true = veh.truth_pose()
+    t_from = world_end if 0.0 <= rel_t - world_end < 5.0 else rel_t
+    source.step_begin(t_from, rel_t + tick_s, Pose(pos_true, rot_true))
+    return True
 
 
 def _hostapd(source, rec, t_s: float) -> list:
@@ -499,9 +566,15 @@ class _Health:
                     self.seen.append({"t_s": round(t_s, 2), "what": short})
             self.rec.event(kind, t_s, what=what)
 
-    def vehicle(self, t_s: float, veh) -> bool:
-        """Is the mission in command? (the link is up, and nobody else -- pilot, GCS, failsafe, fence -- flies it)"""
-        ok = veh.link_ok()
+    @staticmethod
+    def read(veh) -> tuple[bool, str | None]:
+        """The vehicle's state for :meth:`vehicle`: (link up, who else commands it or None)."""
+        return veh.link_ok(), veh.control()
+
+    def vehicle(self, t_s: float, state: tuple[bool, str | None]) -> bool:
+        """Is the mission in command? (the link is up, and nobody else -- pilot, GCS, failsafe, fence -- flies it);
+        ``state``: :meth:`read` of the vehicle, this tick."""
+        ok, ctl = state
         if ok != self.link_was_ok:
             self.rec.event("fault" if not ok else "recovered", t_s,
                            what="MAVLink link lost: holding decisions, vehicle failsafe applies" if not ok
@@ -509,7 +582,6 @@ class _Health:
             if not ok:
                 self.seen.append({"t_s": t_s, "what": "mavlink link lost"})
             self.link_was_ok = ok
-        ctl = veh.control()
         if ctl != self.ctl_was:
             self.rec.event("fault" if ctl else "recovered", t_s, what=f"vehicle: {ctl}" if ctl else
                            f"vehicle: the mission commands again ({self.ctl_was} is over)")

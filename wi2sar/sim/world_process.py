@@ -1,0 +1,207 @@
+"""The simulated radio world in a process of its own: a step computed while the mission's process flies the vehicle.
+
+A tick of the simulated mission is radio world, frames, estimation, decisions, vehicle, in that order, and each
+needs the one before. Except on a tick without a decision (four ticks in five): the vehicle's tick then needs
+nothing of this tick's frames, so :func:`wi2sar.mission.loop.run_mission` flies it while this process computes
+the world's step (both are pure Python, so a thread would wait for the GIL; a process runs on the second CPU).
+The world is the same :class:`wi2sar.sim.world.RadioWorld`, stepped with the same poses in the same order: the
+captures are the same bytes, and so is everything decided from them (tests/test_mission_parts.py).
+
+The child is ``python -m wi2sar.sim.world_process R W`` with two pipe descriptors (not ``multiprocessing``, whose
+spawn re-imports the caller's main script); requests and answers are pickles. A world error in the child is raised
+in the mission's process with the child's traceback; a child that dies is an error there too.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+class WorldProcess:
+    """A :class:`wi2sar.sim.world.RadioWorld` (built from the same arguments) in a child process, with its
+    interface: ``nic_ids``, ``bssids``, ``stations``, ``counters``, ``step``; and ``step_begin`` / ``step_end``,
+    the step split so the caller works while the child computes. The child builds the world while the caller
+    goes on (``nic_ids`` and ``bssids`` are the layout's, known at once)."""
+
+    def __init__(self, scenario, layout, seed: int = 0, template=None, offsets_db=None):
+        from wi2sar.sim.world import nic_groups, nic_mac
+
+        self.nic_ids = list(nic_groups(layout))
+        self.bssids = {nic: nic_mac(k) for k, nic in enumerate(self.nic_ids)}
+        r_req, w_req = os.pipe()
+        r_ans, w_ans = os.pipe()
+        pkg_root = str(Path(__file__).resolve().parents[2])  # the same wi2sar as this process's
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([pkg_root, os.environ.get("PYTHONPATH", "")]).rstrip(
+            os.pathsep))
+        try:
+            self._proc = subprocess.Popen([sys.executable, "-m", "wi2sar.sim.world_process", str(r_req), str(w_ans)],
+                                          pass_fds=(r_req, w_ans), env=env, stdin=subprocess.DEVNULL)
+        finally:
+            os.close(r_req)
+            os.close(w_ans)
+        self._req = os.fdopen(w_req, "wb")
+        self._ans = os.fdopen(r_ans, "rb")
+        self._pending = False
+        self._broken: RuntimeError | None = None
+        self._state = None  # (stations, counters) as of the last step, fetched when read
+        self._send(("build", scenario, layout, int(seed), template,
+                    None if offsets_db is None else np.asarray(offsets_db, float)))
+        self._ready = False
+
+    # -- the pipe
+    def _send(self, msg) -> None:
+        if self._broken is not None:
+            raise self._broken
+        try:
+            pickle.dump(msg, self._req, protocol=pickle.HIGHEST_PROTOCOL)
+            self._req.flush()
+        except (BrokenPipeError, OSError) as exc:
+            raise RuntimeError(f"radio world process: gone ({self._why()})") from exc
+
+    def _recv(self):
+        if self._broken is not None:  # one failure, raised again: the child's answers are out of step after it
+            raise self._broken
+        try:
+            kind, value = pickle.load(self._ans)
+        except (EOFError, OSError, pickle.UnpicklingError) as exc:
+            self._broken = RuntimeError(f"radio world process: gone ({self._why()})")
+            raise self._broken from exc
+        if kind == "error":  # the child's traceback: its last line first
+            self._broken = RuntimeError(f"radio world process: {value.splitlines()[-1]}\n{value}")
+            raise self._broken
+        return value
+
+    def _why(self) -> str:
+        code = self._proc.poll()
+        return f"exit {code}" if code is not None else "no answer"
+
+    def _wait_ready(self) -> None:
+        if not self._ready:
+            self._recv()
+            self._ready = True
+
+    # -- the world's interface
+    def step_begin(self, t0_s: float, t1_s: float, pose) -> None:
+        """Start :meth:`wi2sar.sim.world.RadioWorld.step` over [t0, t1) with the drone at ``pose``."""
+        self._wait_ready()
+        self._send(("step", float(t0_s), float(t1_s), np.asarray(pose.pos_ned, float).tolist(),
+                    np.asarray(pose.rotation, float).tolist()))  # floats: a list pickles faster than an array
+        self._pending = True
+        self._state = None
+        self.requested = (float(t0_s), float(t1_s))
+
+    def step_end(self) -> list:
+        """The captures of the step begun last, as (nic, t_s, frame bytes) tuples (waits for them)."""
+        self._pending = False
+        return self._recv()
+
+    def step(self, t0_s: float, t1_s: float, pose) -> list:
+        self.step_begin(t0_s, t1_s, pose)
+        return self.step_end()
+
+    def _fetch(self):
+        if self._state is None:
+            self._wait_ready()
+            if self._pending:
+                self.step_end()
+            self._send(("state",))
+            self._state = self._recv()
+        return self._state
+
+    @property
+    def stations(self) -> list:
+        """The world's stations (the simulation's truth), as of the last step."""
+        return self._fetch()[0]
+
+    @property
+    def counters(self) -> dict:
+        return self._fetch()[1]
+
+    def pin_away(self, cpu: int) -> None:
+        """Run the world on a CPU other than ``cpu`` (the mission's), where this process may use one."""
+        self._wait_ready()
+        self._send(("pin", int(cpu)))
+        self._recv()
+
+    def close(self) -> None:
+        """End the child (a close request, then a bounded wait, then kill)."""
+        try:
+            pickle.dump(("close",), self._req)
+            self._req.flush()
+        except (OSError, ValueError):
+            pass
+        for f in (self._req, self._ans):
+            try:
+                f.close()
+            except OSError:
+                pass
+        try:
+            self._proc.wait(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            self._proc.wait()
+
+
+def _serve(r_fd: int, w_fd: int) -> None:
+    """The child: build the world, then answer steps until asked to close (or the pipe closes)."""
+    import traceback
+
+    req, ans = os.fdopen(r_fd, "rb"), os.fdopen(w_fd, "wb")
+
+    def answer(kind: str, value) -> None:
+        pickle.dump((kind, value), ans, protocol=pickle.HIGHEST_PROTOCOL)
+        ans.flush()
+
+    world = None
+    while True:
+        try:
+            msg = pickle.load(req)
+        except EOFError:
+            return
+        try:
+            if msg[0] == "step":
+                from wi2sar.sim.world import Pose
+
+                # plain tuples: a NamedTuple pickles 8x slower (what the mission reads is the fields, in order)
+                answer("ok", list(map(tuple, world.step(msg[1], msg[2], Pose(np.array(msg[3]), np.array(msg[4]))))))
+            elif msg[0] == "build":
+                from wi2sar.sim.world import RadioWorld
+
+                _, sc, layout, seed, template, offsets = msg
+                world = RadioWorld(sc, layout, seed, template=template, offsets_db=offsets)
+                answer("ok", None)
+            elif msg[0] == "state":
+                answer("ok", (world.stations, dict(world.counters)))
+            elif msg[0] == "pin":
+                others = sorted(os.sched_getaffinity(0) - {msg[1]}) if hasattr(os, "sched_getaffinity") else []
+                if others:
+                    os.sched_setaffinity(0, {others[0]})
+                answer("ok", None)
+            elif msg[0] == "close":
+                return
+        except Exception:  # noqa: BLE001 -- handed to the mission's process, which raises it
+            answer("error", traceback.format_exc().strip())
+
+
+def available() -> bool:
+    """Whether a world process can run beside the mission: a second CPU for it, and not turned off
+    (``WI2SAR_WORLD_PROCESS=0``)."""
+    if os.environ.get("WI2SAR_WORLD_PROCESS", "1") == "0":
+        return False
+    try:
+        return len(os.sched_getaffinity(0)) >= 2
+    except AttributeError:
+        return (os.cpu_count() or 1) >= 2
+
+
+if __name__ == "__main__":
+    _serve(int(sys.argv[1]), int(sys.argv[2]))
+
+
+__all__ = ["WorldProcess", "available"]
