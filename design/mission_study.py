@@ -477,11 +477,14 @@ def _md_gaps(rep: dict) -> list[str]:
             "ambiguous far more often (table below) although their median PR and residual spread match. The mission "
             "figures above are pessimistic in that sense.",
             "- Speed: see `wi2sar bench mission`. On a 2-core VM whose speed varies by up to 2x within an hour, the "
-            "15-min large area ran 92, 101 and 113x real time with startup in three runs of this build (the loop "
-            "alone 117-146x, startup 1.7-2.0 s); the target is 100x. The first run of the session, on the build "
-            "before (the fusion in float64) and in a slow spell, ran 62x (loop 79x, startup 3.1 s). The radio world "
-            "takes 30-32 % of the loop, the MAVLink link 26 %, the estimator with its fusion 23-26 %, parsing and "
-            "aggregation 14-15 %: no one part holds the time.", ""]
+            "15-min large area ran 98, 93 and 102x real time with startup in three runs of this build, alternating "
+            "with the build before it, which ran 79, 84 and 94x; the target is 100x. Startup went from 2.3-3.3 s to "
+            "1.6-1.9 s (jitted programs kept across processes, the world's tables built without competing for the "
+            "GIL). The radio world now steps in a process of its own, overlapping the vehicle's ticks: the loop's "
+            "wait for it is 18-23 % of the loop (it was 30 %), but the loop's other parts run about 10 % slower "
+            "beside it: in those runs the loop took 7.2, 7.7 and 7.1 s against 8.6, 7.3 and 7.1 s, and in a slow spell "
+            "6.3, 8.7 and 8.3 s against 9.2, 11.4 and 12.3 s (WI2SAR_WORLD_PROCESS=0 and 1 alternating). The MAVLink link takes 28-31 % of the loop, the estimator with "
+            "its fusion 29-30 %, parsing and aggregation 15-18 %: no one part holds the time.", ""]
     return out
 
 
