@@ -483,7 +483,7 @@ def _md_gaps(rep: dict) -> list[str]:
             "GIL). The radio world now steps in a process of its own, overlapping the vehicle's ticks: the loop's "
             "wait for it is 18-23 % of the loop (it was 30 %), but the loop's other parts run about 10 % slower "
             "beside it: in those runs the loop took 7.2, 7.7 and 7.1 s against 8.6, 7.3 and 7.1 s, and in a slow spell "
-            "6.3, 8.7 and 8.3 s against 9.2, 11.4 and 12.3 s (WI2SAR_WORLD_PROCESS=0 and 1 alternating). The "
+            "6.3, 8.7 and 8.3 s against 9.2, 11.4 and 12.3 s (the world's process on against off, alternating). The "
             "MAVLink link takes 28-31 % of the loop, the estimator with its fusion 29-30 %, parsing and aggregation "
             "15-18 %: no one part holds the time.", ""]
     return out
