@@ -343,24 +343,31 @@ def test_the_world_in_a_process_of_its_own_flies_the_same_mission_bit_for_bit(tm
     import re
 
     from wi2sar.mission.loop import run_mission
+    from wi2sar.sim import world_process
     from wi2sar.sim.scenario import load_scenario
 
     sc = load_scenario(root / "design" / "scenarios" / "paper-forest-trial.toml")
     here = run_mission(sc, tmp_path / "here", seed=2, progress=False, write_pictures=False, world_process=False)
     apart = run_mission(sc, tmp_path / "apart", seed=2, progress=False, write_pictures=False, world_process=True)
+    child = world_process._IDLE[-1][0].pid  # kept for the next mission
+    again = run_mission(sc, tmp_path / "again", seed=2, progress=False, write_pictures=False, world_process=True)
+    assert world_process._IDLE[-1][0].pid == child  # the same child flew the second world
     assert (here["world_process"], apart["world_process"]) == (False, True)
-    assert here["targets"] == apart["targets"] and here["targets"][0]["proven"]
-    assert here["counters"] == apart["counters"] and here["flight"] == apart["flight"]
 
     def lines(path):
         return [re.sub(r'"wall_s":[0-9.e-]+,?|tcp:127\.0\.0\.1:[0-9]+', "", x) for x in path.read_text().splitlines()]
 
-    for name in ("mission.jsonl", "decisions.jsonl", "snapshots.jsonl", "telemetry.jsonl"):
-        assert lines(tmp_path / "here" / name) == lines(tmp_path / "apart" / name), name
+    assert here["targets"][0]["proven"]
     nics = sorted(p.name for p in (tmp_path / "here" / "nic").iterdir())
-    assert len(nics) >= 6 and nics == sorted(p.name for p in (tmp_path / "apart" / "nic").iterdir())
-    for name in nics:
-        assert (tmp_path / "here" / "nic" / name).read_bytes() == (tmp_path / "apart" / "nic" / name).read_bytes()
+    assert len(nics) >= 6
+    for run, res in (("apart", apart), ("again", again)):
+        assert here["targets"] == res["targets"]
+        assert here["counters"] == res["counters"] and here["flight"] == res["flight"]
+        for name in ("mission.jsonl", "decisions.jsonl", "snapshots.jsonl", "telemetry.jsonl"):
+            assert lines(tmp_path / "here" / name) == lines(tmp_path / run / name), (run, name)
+        assert nics == sorted(p.name for p in (tmp_path / run / "nic").iterdir())
+        for name in nics:
+            assert (tmp_path / "here" / "nic" / name).read_bytes() == (tmp_path / run / "nic" / name).read_bytes()
 
 
 def test_a_world_that_fails_in_its_process_is_an_error_here_and_the_process_ends(root):

@@ -8,12 +8,15 @@ The world is the same :class:`wi2sar.sim.world.RadioWorld`, stepped with the sam
 captures are the same bytes, and so is everything decided from them (tests/test_mission_parts.py).
 
 The child is ``python -m wi2sar.sim.world_process R W`` with two pipe descriptors (not ``multiprocessing``, whose
-spawn re-imports the caller's main script); requests and answers are pickles. A world error in the child is raised
+spawn re-imports the caller's main script); requests and answers are pickles. A mission's child is kept idle for
+the process's next mission (a study or a test suite flies many: the child's start, ~1 s, is paid once), which
+builds its own world in it with the caller's ``WI2SAR_*`` settings of that moment. A world error in the child is raised
 in the mission's process with the child's traceback; a child that dies is an error there too.
 """
 
 from __future__ import annotations
 
+import atexit
 import os
 import pickle
 import subprocess
@@ -34,24 +37,16 @@ class WorldProcess:
 
         self.nic_ids = list(nic_groups(layout))
         self.bssids = {nic: nic_mac(k) for k, nic in enumerate(self.nic_ids)}
-        r_req, w_req = os.pipe()
-        r_ans, w_ans = os.pipe()
-        pkg_root = str(Path(__file__).resolve().parents[2])  # the same wi2sar as this process's
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join([pkg_root, os.environ.get("PYTHONPATH", "")]).rstrip(
-            os.pathsep))
-        try:
-            self._proc = subprocess.Popen([sys.executable, "-m", "wi2sar.sim.world_process", str(r_req), str(w_ans)],
-                                          pass_fds=(r_req, w_ans), env=env, stdin=subprocess.DEVNULL)
-        finally:
-            os.close(r_req)
-            os.close(w_ans)
-        self._req = os.fdopen(w_req, "wb")
-        self._ans = os.fdopen(r_ans, "rb")
+        # a child the last mission of this process left idle (its imports done), else a new one
+        while _IDLE and _IDLE[-1][0].poll() is not None:
+            _IDLE.pop()
+        self._proc, self._req, self._ans = _IDLE.pop() if _IDLE else _spawn()
         self._pending = False
         self._broken: RuntimeError | None = None
         self._state = None  # (stations, counters) as of the last step, fetched when read
         self._send(("build", scenario, layout, int(seed), template,
-                    None if offsets_db is None else np.asarray(offsets_db, float)))
+                    None if offsets_db is None else np.asarray(offsets_db, float),
+                    {k: v for k, v in os.environ.items() if k.startswith("WI2SAR_")}))
         self._ready = False
 
     # -- the pipe
@@ -130,22 +125,59 @@ class WorldProcess:
         self._recv()
 
     def close(self) -> None:
-        """End the child (a close request, then a bounded wait, then kill)."""
+        """Done with the world: its child is kept idle for this process's next mission (one at most), else ended
+        (a close request, then a bounded wait, then kill)."""
+        if (self._broken is None and not self._pending and self._ready and not _IDLE
+                and self._proc.poll() is None):
+            _IDLE.append((self._proc, self._req, self._ans))
+            self._broken = RuntimeError("radio world process: closed")
+            return
+        self._broken = self._broken or RuntimeError("radio world process: closed")
+        _end(self._proc, self._req, self._ans)
+
+
+_IDLE: list = []  # (process, request pipe, answer pipe) of a child no mission uses
+
+
+def _spawn():
+    """A new child (``python -m wi2sar.sim.world_process R W``) importing the same ``wi2sar`` as this process."""
+    r_req, w_req = os.pipe()
+    r_ans, w_ans = os.pipe()
+    pkg_root = str(Path(__file__).resolve().parents[2])
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([pkg_root, os.environ.get("PYTHONPATH", "")]).rstrip(
+        os.pathsep))
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", "wi2sar.sim.world_process", str(r_req), str(w_ans)],
+                                pass_fds=(r_req, w_ans), env=env, stdin=subprocess.DEVNULL)
+    finally:
+        os.close(r_req)
+        os.close(w_ans)
+    return proc, os.fdopen(w_req, "wb"), os.fdopen(r_ans, "rb")
+
+
+def _end(proc, req, ans) -> None:
+    """End a child: a close request, then a bounded wait, then kill."""
+    try:
+        pickle.dump(("close",), req)
+        req.flush()
+    except (OSError, ValueError):
+        pass
+    for f in (req, ans):
         try:
-            pickle.dump(("close",), self._req)
-            self._req.flush()
-        except (OSError, ValueError):
+            f.close()
+        except OSError:
             pass
-        for f in (self._req, self._ans):
-            try:
-                f.close()
-            except OSError:
-                pass
-        try:
-            self._proc.wait(timeout=5.0)
-        except subprocess.TimeoutExpired:
-            self._proc.kill()
-            self._proc.wait()
+    try:
+        proc.wait(timeout=5.0)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+@atexit.register
+def _end_idle() -> None:
+    while _IDLE:
+        _end(*_IDLE.pop())
 
 
 def _serve(r_fd: int, w_fd: int) -> None:
@@ -173,7 +205,10 @@ def _serve(r_fd: int, w_fd: int) -> None:
             elif msg[0] == "build":
                 from wi2sar.sim.world import RadioWorld
 
-                _, sc, layout, seed, template, offsets = msg
+                _, sc, layout, seed, template, offsets, env = msg
+                for k in [k for k in os.environ if k.startswith("WI2SAR_") and k not in env]:
+                    del os.environ[k]  # the caller's settings as of this mission (the cache folder, ...)
+                os.environ.update(env)
                 world = RadioWorld(sc, layout, seed, template=template, offsets_db=offsets)
                 answer("ok", None)
             elif msg[0] == "state":
