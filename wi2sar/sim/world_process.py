@@ -38,9 +38,9 @@ class WorldProcess:
         self.nic_ids = list(nic_groups(layout))
         self.bssids = {nic: nic_mac(k) for k, nic in enumerate(self.nic_ids)}
         # a child the last mission of this process left idle (its imports done), else a new one
-        while _IDLE and _IDLE[-1][0].poll() is not None:
-            _IDLE.pop()
-        self._proc, self._req, self._ans = _IDLE.pop() if _IDLE else _spawn()
+        while _IDLE and (_IDLE[-1][3] != os.getpid() or _IDLE[-1][0].poll() is not None):
+            _IDLE.pop()  # ended, or this process's parent's (a fork): not ours to talk to
+        self._proc, self._req, self._ans = _IDLE.pop()[:3] if _IDLE else _spawn()
         self._pending = False
         self._broken: RuntimeError | None = None
         self._state = None  # (stations, counters) as of the last step, fetched when read
@@ -129,14 +129,14 @@ class WorldProcess:
         (a close request, then a bounded wait, then kill)."""
         if (self._broken is None and not self._pending and self._ready and not _IDLE
                 and self._proc.poll() is None):
-            _IDLE.append((self._proc, self._req, self._ans))
+            _IDLE.append((self._proc, self._req, self._ans, os.getpid()))
             self._broken = RuntimeError("radio world process: closed")
             return
         self._broken = self._broken or RuntimeError("radio world process: closed")
         _end(self._proc, self._req, self._ans)
 
 
-_IDLE: list = []  # (process, request pipe, answer pipe) of a child no mission uses
+_IDLE: list = []  # (process, request pipe, answer pipe, owner pid) of a child no mission uses
 
 
 def _spawn():
@@ -177,7 +177,9 @@ def _end(proc, req, ans) -> None:
 @atexit.register
 def _end_idle() -> None:
     while _IDLE:
-        _end(*_IDLE.pop())
+        proc, req, ans, owner = _IDLE.pop()
+        if owner == os.getpid():  # a forked copy of this process leaves its parent's child alone
+            _end(proc, req, ans)
 
 
 def _serve(r_fd: int, w_fd: int) -> None:
