@@ -140,3 +140,47 @@ def test_the_neighbour_table_read_back_from_the_cache_is_the_one_computed(tmp_pa
     for a, b, c in zip(fresh, first, again, strict=True):
         assert np.array_equal(np.asarray(a), np.asarray(b)) and np.array_equal(np.asarray(a), np.asarray(c))
     assert not np.array_equal(np.asarray(neighbour_table(dirs[::-1]).idx), np.asarray(first.idx))
+
+
+def test_a_damaged_kept_program_is_logged_counted_and_exported_again(finder, tmp_path, monkeypatch, caplog):
+    monkeypatch.setenv("WI2SAR_CACHE", str(tmp_path))
+    rss = np.linspace(-85.0, -60.0, finder.layout.n)[None]
+    args = (finder.table, rss, np.full(1, -95.0), np.eye(3)[None])
+    first = programs.CachedJit(est.estimate_batch._fun, ("params", "look_weight"))(*args)
+    (entry,) = (tmp_path / "programs").glob("*.bin")
+    entry.write_bytes(b"not a program")
+    before = dict(programs.counters)
+    with caplog.at_level("WARNING", logger="wi2sar.doa.programs"):
+        again = programs.CachedJit(est.estimate_batch._fun, ("params", "look_weight"))(*args)
+    assert programs.counters["damaged"] == before["damaged"] + 1
+    assert programs.counters["exported"] == before["exported"] + 1
+    assert "did not load" in caplog.text
+    assert entry.read_bytes() != b"not a program"  # kept again, whole
+    for x, y in zip(jax.tree_util.tree_leaves(first), jax.tree_util.tree_leaves(again), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_a_program_that_cannot_be_kept_is_logged_and_still_answers(tmp_path, monkeypatch, caplog):
+    from typing import NamedTuple
+
+    class Unregistered(NamedTuple):  # an output type no one registered for serialization
+        a: jax.Array
+
+    monkeypatch.setenv("WI2SAR_CACHE", str(tmp_path))
+    before = programs.counters["not_exportable"]
+    with caplog.at_level("WARNING", logger="wi2sar.doa.programs"):
+        out = programs.CachedJit(lambda x: Unregistered(x * 2.0))(np.arange(3.0))
+    np.testing.assert_array_equal(np.asarray(out.a), [0.0, 2.0, 4.0])
+    assert programs.counters["not_exportable"] == before + 1 and "cannot be kept" in caplog.text
+
+
+def test_a_damaged_cached_table_is_logged_and_computed_again(tmp_path, monkeypatch, caplog):
+    from wi2sar import cache
+
+    monkeypatch.setenv("WI2SAR_CACHE", str(tmp_path))
+    made = cache.cached_arrays("t", "k", lambda: (np.arange(4.0),))
+    (tmp_path / "t" / "k.npz").write_bytes(b"damaged")
+    with caplog.at_level("WARNING", logger="wi2sar.cache"):
+        again = cache.cached_arrays("t", "k", lambda: (np.arange(4.0),))
+    assert "damaged" in caplog.text and np.array_equal(made[0], again[0])
+    assert np.array_equal(np.load(tmp_path / "t" / "k.npz")["a0"], np.arange(4.0))  # kept again

@@ -1,12 +1,17 @@
 """The user's cache of derived artefacts (``WI2SAR_CACHE``, default ``~/.cache/wi2sar``; ``off`` disables): beam
 tables (:mod:`wi2sar.sim.channel`), traced programs (:mod:`wi2sar.doa.programs`) and JAX's compiled executables
 (:func:`wi2sar.mission.loop.enable_compile_cache`). Every entry is named by a hash of what it was derived from, so
-a stale entry is never read; deleting the folder only costs the next startup."""
+a stale entry is never read; deleting the folder only costs the next startup. An entry that cannot be written, or
+one that is damaged (then computed again), is logged as a warning (this module's logger)."""
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import os
 from pathlib import Path
+
+_log = logging.getLogger(__name__)
 
 
 def cache_dir(kind: str) -> Path | None:
@@ -40,11 +45,10 @@ def write_bytes(kind: str, key: str, suffix: str, data: bytes) -> None:
         d.mkdir(parents=True, exist_ok=True)
         tmp.write_bytes(data)
         os.replace(tmp, path)
-    except OSError:
-        try:
-            tmp.unlink()
-        except OSError:
-            pass
+    except OSError as exc:
+        _log.warning("cache entry %s not kept (%s)", path, exc)
+        with contextlib.suppress(OSError):  # the partial file, if one was written
+            tmp.unlink(missing_ok=True)
 
 
 def content_key(tag: bytes, *arrays) -> str:
@@ -71,8 +75,8 @@ def cached_arrays(kind: str, key: str, compute) -> tuple:
         try:
             with np.load(io.BytesIO(data)) as z:
                 return tuple(z[f"a{i}"] for i in range(len(z.files)))
-        except (OSError, ValueError, KeyError):
-            pass
+        except (OSError, ValueError, KeyError) as exc:
+            _log.warning("cache entry %s/%s.npz is damaged (%s); computing it again", kind, key, exc)
     arrays = tuple(compute())
     if cache_dir(kind) is not None:
         buf = io.BytesIO()

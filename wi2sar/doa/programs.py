@@ -4,8 +4,10 @@ JAX caches compiled executables across processes (:func:`wi2sar.mission.loop.ena
 Python again in every process: a mission's startup traced the fusion step at its four padded sizes, the batched
 estimator at two and the table builders once each, about 1.5 s of a 2-3 s startup on a 2-vCPU VM. A
 :class:`CachedJit` exports each (argument shapes, static arguments) to StableHLO the first time, keeps it under a
-key that hashes the whole ``wi2sar`` source, the JAX version, ``jax_enable_x64`` and the compiler options, and
-later processes deserialize it instead of tracing (a stale program is never read: any source edit changes the key).
+key that hashes the whole ``wi2sar`` source, the JAX version, ``jax_enable_x64``, the function and its argument
+signature, and later processes deserialize it instead of tracing (a stale program is never read: any source edit
+changes the key). An entry that does not deserialize, or a program that cannot be exported, is logged (this
+module's logger) and counted in :data:`counters`; the call then runs as ``jax.jit`` would.
 
 Every concrete call runs the exported program, cold or warm (the same StableHLO, so the same answers in every
 process; tests/test_programs.py checks them against ``jax.jit`` of the function, bit for bit). Calls made while
@@ -19,12 +21,15 @@ from __future__ import annotations
 import functools
 import hashlib
 import inspect
+import logging
 from pathlib import Path
 
 import jax
 import jaxlib
 
 _KIND = "programs"
+_log = logging.getLogger(__name__)
+counters = {"loaded": 0, "exported": 0, "damaged": 0, "not_exportable": 0}  # this process's programs, by outcome
 _pending: list[type] = []
 _registered: set[type] = set()
 
@@ -106,9 +111,6 @@ class CachedJit:
             self._jitted = jax.jit(self._fun, static_argnames=self._statics or None, compiler_options=self._options())
         return self._jitted
 
-    def lower(self, *args, **kwargs):
-        return self._get().lower(*args, **kwargs)
-
     def __call__(self, *args, **kwargs):
         if self._kept is None:  # decided at the first call: kept programs, or jax.jit alone (caching off)
             from wi2sar.cache import cache_dir
@@ -129,13 +131,17 @@ class CachedJit:
         leaves, tree = jax.tree_util.tree_flatten(dyn)
         avals = [(x.aval.shape, x.aval.dtype, bool(x.aval.weak_type)) for x in leaves]
         exp = self._program(tree, tuple(static.items()), avals)
-        if exp is None:
-            return self._fun(**dyn, **static)
+        if isinstance(exp, Exception):  # not exportable: traced here (an error of the function itself raises now)
+            out = self._fun(**dyn, **static)
+            counters["not_exportable"] += 1
+            _log.warning("%s cannot be kept (%s: %s); it is traced in every process", self._fun.__qualname__,
+                         type(exp).__name__, exp)
+            return out
         return exp.call(*leaves)
 
     def _program(self, tree, st, avals):
-        """The exported program for these arguments: from the cache, else exported now and kept; None where it
-        cannot be (an output type not registered)."""
+        """The exported program for these arguments: from the cache, else exported now and kept; the exception
+        where it cannot be (an output type not registered)."""
         from jax import export
 
         from wi2sar import cache
@@ -151,9 +157,13 @@ class CachedJit:
         data = cache.read_bytes(_KIND, key, ".bin")
         if data is not None:
             try:
-                return export.deserialize(bytearray(data))
-            except Exception:  # noqa: BLE001 -- a damaged or foreign entry: exported again below
-                pass
+                exp = export.deserialize(bytearray(data))
+                counters["loaded"] += 1
+                return exp
+            except Exception as exc:  # noqa: BLE001 -- a damaged or foreign entry: exported again below
+                counters["damaged"] += 1
+                _log.warning("kept program %s (%s) did not load (%s: %s); exporting it again", key,
+                             self._fun.__qualname__, type(exc).__name__, exc)
         fun, statics = self._fun, dict(st)
 
         def flat(*leaves):
@@ -162,8 +172,9 @@ class CachedJit:
         try:
             exp = export.export(jax.jit(flat))(*[jax.ShapeDtypeStruct(s, d, weak_type=w) for s, d, w in avals])
             data = exp.serialize()
-        except Exception:  # noqa: BLE001 -- not serializable (an output type not registered): traced in place
-            return None
+        except Exception as exc:  # noqa: BLE001 -- not serializable (an output type not registered): the caller traces
+            return exc
+        counters["exported"] += 1
         cache.write_bytes(_KIND, key, ".bin", bytes(data))
         return exp
 
@@ -175,4 +186,4 @@ def cached_jit(fun=None, *, static_argnames: tuple[str, ...] = (), options=None)
     return CachedJit(fun, static_argnames, options)
 
 
-__all__ = ["CachedJit", "cached_jit", "register_outputs"]
+__all__ = ["CachedJit", "cached_jit", "counters", "register_outputs"]

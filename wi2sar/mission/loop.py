@@ -112,16 +112,17 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
         world_process = simulated and available()
     parts = _build(sc, out_dir, seed, vehicle, tick_s, decide_s, radio, settings, world_process and simulated)
     token = cpu.pin() if simulated else None
+    apart = hasattr(parts.source, "step_begin")  # the world in its own process
     try:
-        if token is not None and hasattr(parts.source, "pin_away"):
+        if token is not None and apart:
             parts.source.pin_away(token[0])
         result = _fly(parts, vehicle, speed, progress, tick_s, decide_s, write_pictures, explore_rate_hz, limits)
     finally:
         cpu.unpin(token)
-        if hasattr(parts.source, "step_begin"):
+        if apart:
             parts.source.close()
     result["cpu"] = token[0] if token is not None else None
-    result["world_process"] = hasattr(parts.source, "step_begin")
+    result["world_process"] = apart
     return result
 
 
@@ -219,7 +220,7 @@ def _build(sc: Scenario, out_dir: str | Path, seed: int | None, vehicle: str, ti
         estimation = warming.result()  # re-raises the estimator's error (a bad mount rotation is a UserError)
     except BaseException:
         futures.wait([warming])
-        if world_process and radio is None:
+        if world_process:
             source.close()  # the world's process ends with the mission that failed to start
         raise
 
@@ -342,7 +343,7 @@ def _fly(parts: _Parts, vehicle: str, speed: float | None, progress: bool, tick_
                 break
             tw = timer.mark()
             pos_true, rot_true = veh.truth_pose()  # the world (radio propagation) only, never a decision
-            t_from = world_end if 0.0 <= rel_t - world_end < 5.0 else rel_t  # mode changes advance the clock
+            t_from, t_to = _world_window(rel_t, world_end, tick_s)
             due = rel_t >= next_decide - 0.5 * tick_s  # the tick nearest the due time (sums of ticks drift)
             # with the world in a process of its own (wi2sar.sim.world_process) its steps overlap the loop: a tick that
             # decides nothing needs none of its frames to fly its vehicle tick, so it flies it while the world
@@ -350,12 +351,12 @@ def _fly(parts: _Parts, vehicle: str, speed: float | None, progress: bool, tick_
             # next tick's step is requested as soon as the vehicle has moved, while this tick's frames are processed
             early = ahead and not due
             if not ahead:
-                caps = source.step(t_from, rel_t + tick_s, Pose(pos_true, rot_true))
+                caps = source.step(t_from, t_to, Pose(pos_true, rot_true))
             elif not inflight:
-                source.step_begin(t_from, rel_t + tick_s, Pose(pos_true, rot_true))
-            elif source.requested != (t_from, rel_t + tick_s):  # what the tick before asked for is this tick's
-                raise RuntimeError(f"world step asked for {source.requested}, the tick is {(t_from, rel_t + tick_s)}")
-            world_end = rel_t + tick_s
+                source.step_begin(t_from, t_to, Pose(pos_true, rot_true))
+            elif source.requested != (t_from, t_to):  # what the tick before asked for is this tick's
+                raise RuntimeError(f"world step asked for {source.requested}, the tick is {(t_from, t_to)}")
+            world_end = t_to
             watch.update(rel_t, pos_true)
             tw = timer.add("radio source", tw)
             if early:
@@ -476,9 +477,14 @@ def _step_ahead(source, veh, t0: float, duration_s: float, world_end: float, tic
     if rel_t >= duration_s or veh.stop_reason() is not None:
         return False
     pos_true, rot_true = veh.truth_pose()
-    t_from = world_end if 0.0 <= rel_t - world_end < 5.0 else rel_t
-    source.step_begin(t_from, rel_t + tick_s, Pose(pos_true, rot_true))
+    source.step_begin(*_world_window(rel_t, world_end, tick_s), Pose(pos_true, rot_true))
     return True
+
+
+def _world_window(rel_t: float, world_end: float, tick_s: float) -> tuple[float, float]:
+    """The world's step of the tick at ``rel_t``: [t_from, t_to) s, from where the last step ended (a mode change
+    that advanced the clock by 5 s or more, or back, starts it at ``rel_t``)."""
+    return (world_end if 0.0 <= rel_t - world_end < 5.0 else rel_t), rel_t + tick_s
 
 
 def _hostapd(source, rec, t_s: float) -> list:

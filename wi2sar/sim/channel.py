@@ -111,8 +111,8 @@ class Beam:
         self.table = None
         if template is not None:
             self.step = np.radians(step_deg)
-            self.table = _cached(_beam_key(template, self.look_dirs, step_deg),
-                                 lambda: _beam_table(template, self.look_dirs, self.step))  # (A, E, N)
+            self.table = _cached_table(template, self.look_dirs, step_deg,
+                                       lambda: _beam_table(template, self.look_dirs, self.step))  # (A, E, N)
             if error_db > 0:  # this world's lens: the template plus a smooth per-antenna error (wi2sar.sim.lens)
                 self.table = self.table + _error_table(self.table.shape, self.step, error_db, error_corr_deg,
                                                        error_seed)
@@ -191,22 +191,13 @@ def grid_bilinear(values: np.ndarray, x: np.ndarray, y: np.ndarray, xq: np.ndarr
     return value + values[i + 1, j + 1] * (wx * wy)[(...,) + extra]
 
 
-def _beam_key(template, look_dirs: np.ndarray, step_deg: float) -> str:
-    """Content hash of what a beam table depends on (template grids and gains, look directions, grid step)."""
-    import hashlib
+def _cached_table(template, look_dirs: np.ndarray, step_deg: float, compute) -> np.ndarray:
+    """``compute()`` once per content (template grids and gains, look directions, grid step), kept in the user's
+    cache (:mod:`wi2sar.cache`): a mission's startup should not re-tabulate the same beam every run."""
+    from wi2sar.cache import cached_arrays, content_key
 
-    h = hashlib.sha256(b"beam-table-v1")
-    for a in (template.theta_deg, template.phi_deg, template.gain_db, look_dirs, np.array([step_deg])):
-        a = np.ascontiguousarray(a, float)
-        h.update(str(a.shape).encode() + a.tobytes())
-    return h.hexdigest()[:32]
-
-
-def _cached(key: str, compute) -> np.ndarray:
-    """``compute()`` once per content key, kept in the user's cache (:mod:`wi2sar.cache`): a mission's startup
-    should not re-tabulate the same beam every run."""
-    from wi2sar.cache import cached_arrays
-
+    key = content_key(b"beam-table-v2", *(np.asarray(a, float) for a in (
+        template.theta_deg, template.phi_deg, template.gain_db, look_dirs, [step_deg])))
     return cached_arrays("beam", key, lambda: (compute(),))[0]
 
 
