@@ -39,14 +39,25 @@ df = DirectionFinder(load_template(resources.template_path("wifi-5g-15cm-measure
 _, pk = df.estimate_batch(np.linspace(-80.0, -55.0, df.layout.n)[None])
 tr = df.track(0.0)
 e = tr.add_packets(pk, np.eye(3)[None], np.array([[5.0, -3.0, -30.0]]), 1.0)
+import sys
 print(json.dumps({"traced": traced[0], "mean_ne": np.asarray(e.mean_ne, float).tolist(),
-                  "u_world": np.asarray(e.u_world, float).tolist(), "quality": float(e.quality)}))
+                  "u_world": np.asarray(e.u_world, float).tolist(), "quality": float(e.quality),
+                  "scipy_linalg": "scipy.linalg" in sys.modules}))
+"""
+
+# a kept program that calls LAPACK (a linear solve), in a process of its own: its answer
+_LAPACK_CHILD = r"""
+import json, jax.numpy as jnp, numpy as np
+from wi2sar.doa.programs import CachedJit
+a = np.array([[4.0, 1.0, 0.5], [1.0, 3.0, 0.2], [0.5, 0.2, 2.0]])
+x = CachedJit(lambda a, b: jnp.linalg.solve(a, b))(a, np.array([1.0, 2.0, 3.0]))
+print(json.dumps(np.asarray(x, float).tolist()))
 """
 
 
-def _child(cache_dir) -> dict:
+def _child(cache_dir, script: str = _CHILD):
     env = dict(os.environ, WI2SAR_CACHE=str(cache_dir), JAX_ENABLE_X64="1")
-    p = subprocess.run([sys.executable, "-c", _CHILD], capture_output=True, text=True, env=env, check=True)
+    p = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, check=True)
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
@@ -64,6 +75,17 @@ def test_a_second_process_runs_the_kept_program_without_tracing_and_gets_the_sam
     assert second["traced"] == 0  # loaded, not traced
     assert second["mean_ne"] == first["mean_ne"] and second["u_world"] == first["u_world"]
     assert second["quality"] == first["quality"]
+    # the kept fusion step calls no LAPACK routine: its lowering did not import scipy.linalg (0.2-0.3 s of startup)
+    assert second["scipy_linalg"] is False
+
+
+def test_a_kept_program_that_calls_lapack_is_lowered_with_its_kernels(tmp_path):
+    want = np.linalg.solve([[4.0, 1.0, 0.5], [1.0, 3.0, 0.2], [0.5, 0.2, 2.0]], [1.0, 2.0, 3.0])
+    exported = _child(tmp_path, _LAPACK_CHILD)  # exported now (an empty cache)
+    loaded = _child(tmp_path, _LAPACK_CHILD)  # read back: its lowering initializes the LAPACK kernels first
+    assert len(list((tmp_path / "programs").glob("*.bin"))) == 1
+    np.testing.assert_allclose(exported, want, rtol=1e-12)
+    np.testing.assert_allclose(loaded, want, rtol=1e-12)
 
 
 def test_kept_programs_answer_as_jax_jit_bit_for_bit(finder, tmp_path, monkeypatch):

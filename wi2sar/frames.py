@@ -23,15 +23,14 @@ import math
 
 import numpy as np
 
-try:  # jax is a hard dependency, but keep this module importable for lightweight tools
-    import jax.numpy as jnp
-except ImportError:  # pragma: no cover
-    jnp = np  # type: ignore[assignment]
-
 
 def _xp(*arrays):
+    """jax.numpy for JAX arrays (JAX is then imported already), else NumPy: this module does not import JAX, so
+    NumPy-only users (the simulated radio world's process) do not pay its import (~0.5 s)."""
     for a in arrays:
         if type(a).__module__.startswith("jax"):
+            import jax.numpy as jnp
+
             return jnp
     return np
 

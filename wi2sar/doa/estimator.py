@@ -41,7 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from wi2sar.doa.grid import Neighbours, asin, fibonacci, fibonacci_size, neighbour_table
-from wi2sar.doa.programs import cached_jit, register_outputs
+from wi2sar.doa.programs import cached_jit, on_device, register_outputs
 from wi2sar.template.lookup import TemplateArrays, antenna_frames, gains_db, interp, template_arrays
 
 MISSING_DBM = -127.0  # the logs' "no reading" (-127, -128); anything <= this is missing
@@ -126,7 +126,7 @@ def make_beam(template, look_dirs_lens: np.ndarray, mount_rotation: np.ndarray |
     frames_lens = np.asarray(cached_jit(antenna_frames)(np.asarray(look_dirs_lens, float)))
     frames = np.einsum("nij,kj->nik", frames_lens, rot)  # each frame row rotated into the body frame
     ta = template_arrays(template) if not isinstance(template, TemplateArrays) else template
-    ta = TemplateArrays(jnp.asarray(ta.gain_db, dtype), jnp.asarray(ta.dtheta_rad, dtype))
+    ta = TemplateArrays(on_device(ta.gain_db, dtype), on_device(ta.dtheta_rad, dtype))
     if ta.axisymmetric:
         z = np.linspace(-1.0, 1.0, KZ + 1)
         v = np.asarray(cached_jit(interp)(ta, np.arccos(z).astype(dtype), np.zeros(z.size, dtype)), float)
@@ -136,7 +136,7 @@ def make_beam(template, look_dirs_lens: np.ndarray, mount_rotation: np.ndarray |
                       axis=1)
     else:
         zc = np.zeros(())
-    return Beam(jnp.asarray(frames, dtype), ta, jnp.asarray(zc, dtype), jnp.asarray(2.0 / KZ, dtype))
+    return Beam(on_device(frames, dtype), ta, on_device(zc, dtype), on_device(2.0 / KZ, dtype))
 
 
 def beam_gains(beam: Beam, u: jax.Array) -> jax.Array:
@@ -157,17 +157,19 @@ def make_table(beam: Beam, sigma_db: np.ndarray, offsets_db: np.ndarray, prior_b
     prior on regular bins (B,) (log density at bin centres)."""
     n = fibonacci_size(spacing_deg, BODY_MIN_EL_DEG)
     dirs_np = fibonacci(n, BODY_MIN_EL_DEG)
-    dirs = jnp.asarray(dirs_np, dtype)
-    g = cached_jit(beam_gains)(beam, dirs) + jnp.asarray(np.asarray(offsets_db, float), dtype)
+    dirs = on_device(dirs_np, dtype)
+    # the gains' sums, products and transposes on the host (exact IEEE operations, the same bits as on the device:
+    # eager jnp would compile a program for each)
+    g = np.asarray(cached_jit(beam_gains)(beam, dirs)) + np.asarray(offsets_db, float).astype(np.dtype(dtype))
     bins = np.asarray(prior_bins_deg, float)
     step = float(np.mean(np.diff(bins))) if bins.size > 1 else 1.0
     if bins.size > 1 and not np.allclose(np.diff(bins), step):
         raise ValueError("prior bins must be regular")
     sig = np.asarray(sigma_db, float)
-    return Table(dirs, g, g.T, 0.5 * (g * g).T, beam.frames[:, 2],
-                 jnp.asarray(1.0 / sig ** 2, dtype),
-                 jnp.asarray(1.0 / sig, dtype), jnp.asarray(np.asarray(prior_logp, float), dtype),
-                 jnp.asarray(bins[0], dtype), jnp.asarray(step, dtype), neighbour_table(dirs_np, dtype=dtype), beam)
+    return Table(dirs, on_device(g, dtype), on_device(g.T, dtype), on_device(0.5 * (g * g).T, dtype),
+                 on_device(np.asarray(beam.frames)[:, 2], dtype), on_device(1.0 / sig ** 2, dtype),
+                 on_device(1.0 / sig, dtype), on_device(np.asarray(prior_logp, float), dtype),
+                 on_device(bins[0], dtype), on_device(step, dtype), neighbour_table(dirs_np, dtype=dtype), beam)
 
 
 def usable(rss_dbm: jax.Array, floor_dbm: jax.Array) -> tuple[jax.Array, jax.Array]:

@@ -101,6 +101,7 @@ def neighbour_table(dirs: np.ndarray, step_deg: float = 2.0, min_el_deg: float =
     once, kept in the user's cache, :mod:`wi2sar.cache`: importing scipy.spatial alone took 0.3 s of a mission's
     startup). A 2-degree raster of a 6-degree grid: small enough to stay in cache for the fusion's gathers."""
     from wi2sar import cache
+    from wi2sar.doa.programs import on_device
 
     el = np.radians(np.arange(min_el_deg, 90.0 + 1e-9, step_deg))
     az = np.radians(np.arange(0.0, 360.0, step_deg))
@@ -118,8 +119,8 @@ def neighbour_table(dirs: np.ndarray, step_deg: float = 2.0, min_el_deg: float =
     w = 1.0 / np.maximum(dist, 1e-6) ** 2
     w = w / w.sum(axis=1, keepdims=True)
     shape = (el.size, az.size, 3)
-    return Neighbours(jnp.asarray(idx.reshape(shape), jnp.int32), jnp.asarray(w.reshape(shape), dtype),
-                      jnp.asarray(np.radians(step_deg), dtype), jnp.asarray(np.radians(min_el_deg), dtype))
+    return Neighbours(on_device(idx.reshape(shape), jnp.int32), on_device(w.reshape(shape), dtype),
+                      on_device(np.radians(step_deg), dtype), on_device(np.radians(min_el_deg), dtype))
 
 
 def interpolate(tab: Neighbours, values: jax.Array, u: jax.Array) -> jax.Array:

@@ -22,12 +22,15 @@ import functools
 import hashlib
 import inspect
 import logging
+import threading
 from pathlib import Path
 
 import jax
 import jaxlib
+import numpy as np
 
 _KIND = "programs"
+_LAPACK = b"lapack_"  # in the serialized module: a custom call of JAX's LAPACK kernels (lapack_<routine>_ffi)
 _log = logging.getLogger(__name__)
 counters = {"loaded": 0, "exported": 0, "damaged": 0, "not_exportable": 0}  # this process's programs, by outcome
 _pending: list[type] = []
@@ -76,6 +79,33 @@ except ImportError:  # a JAX without it: every call is jax.jit's
         return False
 
 
+_calling = threading.local()  # .plain: this thread is lowering kept programs that call no LAPACK routine
+
+
+def _skip_lapack_init() -> None:
+    """Lowering a call of an exported program initializes JAX's LAPACK kernels first, which imports scipy.linalg
+    (0.2-0.3 s of a mission's startup) even for a program that calls none of them. Wrapped here so that it is
+    skipped while this thread lowers kept programs with no LAPACK call in them (:meth:`CachedJit.__call__`);
+    every other lowering initializes them as before. A JAX without this hook is left alone."""
+    try:
+        from jax._src.export import _export
+    except ImportError:
+        return
+    orig = getattr(_export, "_ensure_backends_initialized", None)
+    if orig is None or getattr(orig, "_wi2sar", False):
+        return
+
+    def ensure(platforms):
+        if not getattr(_calling, "plain", False):
+            orig(platforms)
+
+    ensure._wi2sar = True
+    _export._ensure_backends_initialized = ensure
+
+
+_skip_lapack_init()
+
+
 class CachedJit:
     """``jax.jit(fun, static_argnames=..., compiler_options=...)`` whose concrete calls run programs traced once
     per content (module docstring). ``options``: a callable returning the compiler options (None: XLA's), read at
@@ -120,7 +150,11 @@ class CachedJit:
                                  compiler_options=self._options()) if use else False
         if self._kept is False or not _trace_state_clean():
             return self._get()(*args, **kwargs)
-        return self._kept(*args, **kwargs)
+        _calling.plain = True  # cleared by a kept program that calls LAPACK, when it is traced (_stand_in)
+        try:
+            return self._kept(*args, **kwargs)
+        finally:
+            _calling.plain = False
 
     def _stand_in(self, *args, **kwargs):
         """Traced by ``jax.jit`` once per argument signature: the kept program for it, called (else the function).
@@ -137,11 +171,14 @@ class CachedJit:
             _log.warning("%s cannot be kept (%s: %s); it is traced in every process", self._fun.__qualname__,
                          type(exp).__name__, exp)
             return out
+        exp, lapack = exp
+        if lapack:  # its lowering initializes JAX's LAPACK kernels (_skip_lapack_init)
+            _calling.plain = False
         return exp.call(*leaves)
 
     def _program(self, tree, st, avals):
-        """The exported program for these arguments: from the cache, else exported now and kept; the exception
-        where it cannot be (an output type not registered)."""
+        """The exported program for these arguments, from the cache, else exported now and kept, and whether it calls
+        a LAPACK routine; the exception where it cannot be kept (an output type not registered)."""
         from jax import export
 
         from wi2sar import cache
@@ -159,7 +196,7 @@ class CachedJit:
             try:
                 exp = export.deserialize(bytearray(data))
                 counters["loaded"] += 1
-                return exp
+                return exp, _LAPACK in data
             except Exception as exc:  # noqa: BLE001 -- a damaged or foreign entry: exported again below
                 counters["damaged"] += 1
                 _log.warning("kept program %s (%s) did not load (%s: %s); exporting it again", key,
@@ -175,8 +212,16 @@ class CachedJit:
         except Exception as exc:  # noqa: BLE001 -- not serializable (an output type not registered): the caller traces
             return exc
         counters["exported"] += 1
-        cache.write_bytes(_KIND, key, ".bin", bytes(data))
-        return exp
+        data = bytes(data)
+        cache.write_bytes(_KIND, key, ".bin", data)
+        return exp, _LAPACK in data
+
+
+def on_device(x, dtype) -> jax.Array:
+    """``x`` (array-like) as a device array of ``dtype``, converted on the host (the same rounding). ``jnp.asarray``
+    of a host array compiles a one-operation program (a conversion or a copy) per shape and dtype in every
+    process: 10-25 ms each, about 15 of them in a mission's startup before this."""
+    return jax.device_put(np.asarray(x, dtype=np.dtype(dtype)))
 
 
 def cached_jit(fun=None, *, static_argnames: tuple[str, ...] = (), options=None):
@@ -186,4 +231,4 @@ def cached_jit(fun=None, *, static_argnames: tuple[str, ...] = (), options=None)
     return CachedJit(fun, static_argnames, options)
 
 
-__all__ = ["CachedJit", "cached_jit", "counters", "register_outputs"]
+__all__ = ["CachedJit", "cached_jit", "counters", "on_device", "register_outputs"]

@@ -88,7 +88,9 @@ def template_arrays(tpl: Template, dtheta_deg: float | None = None, nphi: int | 
     flip = np.roll(g, -half, axis=0)  # flip[j] = g at phi_j + 180 deg
     padded = np.concatenate([flip[:, 1:2], g, flip[:, -2:-1], flip[:, -3:-2]], axis=1)  # (P, K+4)
     dtype = dtype or (jnp.float64 if jax.config.jax_enable_x64 else jnp.float32)
-    return TemplateArrays(jnp.asarray(padded, dtype), jnp.asarray(np.radians(step), dtype))
+    # converted on the host (jnp.asarray would compile a conversion program per shape: wi2sar.doa.programs.on_device)
+    return TemplateArrays(jax.device_put(np.asarray(padded, np.dtype(dtype))),
+                          jax.device_put(np.asarray(np.radians(step), np.dtype(dtype))))
 
 
 def antenna_frames(look_dirs: jax.Array) -> jax.Array:
