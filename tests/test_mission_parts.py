@@ -390,3 +390,44 @@ def test_a_world_that_fails_in_its_process_is_an_error_here_and_the_process_ends
     assert wp._proc.poll() is not None
     with pytest.raises(RuntimeError, match="AttributeError"):  # again, at once: not waiting on a broken child
         _ = wp.stations
+
+
+def test_steps_begun_ahead_come_back_in_order_and_the_child_records_the_same_nic_files(root, tmp_path):
+    """Several world steps begun before any is read (the vehicle flying ahead) answer in order, each the step the
+    world computes in this process; the child's per-NIC files are the ones a recorder here writes."""
+    from wi2sar.array import load_layout
+    from wi2sar.runtime.records import NicRecorder
+    from wi2sar.sim.scenario import load_scenario
+    from wi2sar.sim.world import Pose, RadioWorld
+    from wi2sar.sim.world_process import WorldProcess
+
+    sc = load_scenario(root / "design" / "scenarios" / "paper-forest-trial.toml")
+    layout = load_layout(sc.resolve(sc.drone.layout))
+    here, apart = RadioWorld(sc, layout, 4), WorldProcess(sc, layout, 4)
+    files = apart.nic_recorder(tmp_path / "apart")
+    mine = NicRecorder.for_source(tmp_path / "here", here)
+    victim = next(st for st in here.stations if st.victim).pos_ned  # flown past, 30 m up
+    steps = [(0.2 * k, 0.2 * (k + 1), Pose(np.asarray(victim, float) + [30.0 - 1.5 * k, 5.0, -30.0], np.eye(3)))
+             for k in range(40)]
+    got = []
+    try:
+        for k in range(0, len(steps), 5):  # five begun, then five read
+            for t0, t1, pose in steps[k:k + 5]:
+                apart.step_begin(t0, t1, pose)
+            got += [apart.step_end() for _ in range(5)]
+        with pytest.raises(RuntimeError, match="no step begun"):
+            apart.step_end()
+        files.close(apart.stations)
+    finally:
+        apart.close()
+    want = []
+    for t0, t1, pose in steps:
+        caps = [tuple(c) for c in here.step(t0, t1, pose)]
+        mine.write(caps, t0)
+        want.append(caps)
+    mine.close(here.stations)
+    assert got == want and sum(map(len, want)) > 0
+    names = sorted(p.name for p in (tmp_path / "here").iterdir())
+    assert "truth.jsonl" in names and names == sorted(p.name for p in (tmp_path / "apart").iterdir())
+    for name in names:
+        assert (tmp_path / "here" / name).read_bytes() == (tmp_path / "apart" / name).read_bytes(), name

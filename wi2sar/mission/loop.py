@@ -306,7 +306,6 @@ def _fly(parts: _Parts, vehicle: str, speed: float | None, progress: bool, tick_
     from wi2sar.mission.score import RangeWatch
     from wi2sar.mission.targets import Track
     from wi2sar.sim.channel import working_range_m
-    from wi2sar.sim.world import Pose
 
     wall0, timer, source, rec, pipeline, estimation = (parts.wall0, parts.timer, parts.source, parts.rec,
                                                        parts.pipeline, parts.estimation)
@@ -326,55 +325,31 @@ def _fly(parts: _Parts, vehicle: str, speed: float | None, progress: bool, tick_
     rec.event("takeoff-done", 0.0, vehicle_t_s=t0)
     timer.add("startup", wall0)
     restore_gc = flight_gc()  # startup's objects are permanent; frames and messages are short-lived
-    end_reason, world_end, next_decide, counters = "duration", 0.0, 0.0, defaultdict(int)
+    end_reason, next_decide, counters = "duration", 0.0, defaultdict(int)
     pending: list = []  # (snapshot, listening antennas) selected since the last estimation
-    ahead = hasattr(source, "step_begin")  # the world steps in its own process (a tick's vehicle may fly meanwhile)
-    inflight = False  # the world's step of this tick already requested (by the tick before)
+    ahead = hasattr(source, "step_begin")  # the world steps in its own process: the vehicle may fly ahead of it
+    ticks = _Ticks(veh, source, health, timer, t0, sc.meta.duration_s, tick_s, ahead)
     bar = _bar(progress, sc)
     try:
         while True:  # --- the loop: the clock, and the parts in the paper's order
-            rel_t = veh.now() - t0
-            if rel_t >= sc.meta.duration_s:
-                break
-            why = veh.stop_reason()  # landed (whoever brought it down), or the [limits] flight time
-            if why is not None:
-                end_reason = why
-                rec.event("phase", rel_t, phase="end", why=why)
-                break
             tw = timer.mark()
-            pos_true, rot_true = veh.truth_pose()  # the world (radio propagation) only, never a decision
-            t_from, t_to = _world_window(rel_t, world_end, tick_s)
-            due = rel_t >= next_decide - 0.5 * tick_s  # the tick nearest the due time (sums of ticks drift)
-            # with the world in a process of its own (wi2sar.sim.world_process) its steps overlap the loop: a tick that
-            # decides nothing needs none of its frames to fly its vehicle tick, so it flies it while the world
-            # computes (what the vehicle reports, and the link's state, read first, as the tick reads them); and the
-            # next tick's step is requested as soon as the vehicle has moved, while this tick's frames are processed
-            early = ahead and not due
-            if not ahead:
-                caps = source.step(t_from, t_to, Pose(pos_true, rot_true))
-            elif not inflight:
-                source.step_begin(t_from, t_to, Pose(pos_true, rot_true))
-            elif source.requested != (t_from, t_to):  # what the tick before asked for is this tick's
-                raise RuntimeError(f"world step asked for {source.requested}, the tick is {(t_from, t_to)}")
-            world_end = t_to
-            watch.update(rel_t, pos_true)
-            tw = timer.add("radio source", tw)
-            if early:
-                rep, vstate = veh.reported(), health.read(veh)
-                veh.advance(tick_s)
-                tw = timer.add("vehicle + MAVLink", tw)
-            if ahead:
-                caps = source.step_end()
-                inflight = early and _step_ahead(source, veh, t0, sc.meta.duration_s, world_end, tick_s)
-                tw = timer.add("radio source", tw)
-            rec.captures(caps, t_from)
+            tk = ticks.next(next_decide)
+            if tk.end is not None:  # the duration, or the vehicle landed (whoever brought it down) / flight time
+                if tk.end != "duration":
+                    end_reason = tk.end
+                    rec.event("phase", tk.rel_t, phase="end", why=tk.end)
+                break
+            rel_t, due, early = tk.rel_t, tk.due, tk.early
+            watch.update(rel_t, tk.pos_true)  # the world (radio propagation) only, never a decision
+            caps = ticks.captures(tk)
+            tw = timer.mark()
+            rec.captures(caps, tk.window[0])
             tw = timer.add("nic recording", tw)
             ev = pipeline.push(caps, rel_t + tick_s, _hostapd(source, rec, rel_t))
             rec.kept(ev.kept)
             health.frames(rel_t, ev, tracks, pipeline)
             tw = timer.add("parse + handshake + aggregate", tw)
-            if not early:
-                rep = veh.reported()
+            rep = tk.rep if early else veh.reported()
             if rep.pos_ned is not None:
                 poses.add(rel_t, rep.pos_ned)
             listening = pipeline.listening()
@@ -383,7 +358,7 @@ def _fly(parts: _Parts, vehicle: str, speed: float | None, progress: bool, tick_
                 _estimate(estimation, pending, poses, tracks, rec, rel_t)
                 pending = []
             tw = timer.add("estimator + fusion", tw)
-            ok = health.vehicle(rel_t, vstate if early else health.read(veh))
+            ok = health.vehicle(rel_t, tk.vstate if early else health.read(veh))
             if due and rep.pos_ned is not None and ok:  # --- decisions, from reports and beliefs
                 next_decide = rel_t + decide_s
                 why = guide.decide(rel_t, rep)
@@ -394,9 +369,7 @@ def _fly(parts: _Parts, vehicle: str, speed: float | None, progress: bool, tick_
             if not early:
                 veh.advance(tick_s)
                 tw = timer.add("vehicle + MAVLink", tw)
-                if ahead:
-                    inflight = _step_ahead(source, veh, t0, sc.meta.duration_s, world_end, tick_s)
-                    tw = timer.add("radio source", tw)
+            ticks.fly_ahead(next_decide)
             if speed:
                 lag = (veh.now() - t0) / speed - (time.perf_counter() - wall_loop0)
                 if lag > 0:
@@ -468,17 +441,87 @@ def _bar(progress: bool, sc):
                 desc=f"mission {sc.meta.name}")
 
 
-def _step_ahead(source, veh, t0: float, duration_s: float, world_end: float, tick_s: float) -> bool:
-    """Request the next tick's world step now, as that tick would request it (its pose and times: the vehicle is
-    where the next tick starts), unless the loop ends there; returns whether it was requested."""
-    from wi2sar.sim.world import Pose
+class _Tick(NamedTuple):
+    """A tick as it starts (:class:`_Ticks`): the vehicle clock ``rel_t`` (s since takeoff), ``end`` (why the loop
+    ends here: "duration" or the vehicle's stop reason; None: it runs), the true pose (radio propagation only), the
+    world step's window, whether it decides (``due``), and, where its vehicle tick was flown before its frames
+    (``early``), what the vehicle reported and the link's state (:meth:`_Health.read`) just before."""
 
-    rel_t = veh.now() - t0
-    if rel_t >= duration_s or veh.stop_reason() is not None:
-        return False
-    pos_true, rot_true = veh.truth_pose()
-    source.step_begin(*_world_window(rel_t, world_end, tick_s), Pose(pos_true, rot_true))
-    return True
+    rel_t: float
+    end: str | None
+    pos_true: np.ndarray | None = None
+    rot_true: np.ndarray | None = None
+    window: tuple[float, float] = (0.0, 0.0)
+    due: bool = True
+    early: bool = False
+    rep: object = None
+    vstate: tuple | None = None
+
+
+class _Ticks:
+    """The loop's ticks, each read as it starts (:class:`_Tick`). With the radio world in a process of its own
+    (``ahead``, :mod:`wi2sar.sim.world_process`) the vehicle flies ahead through the ticks that decide nothing (it
+    needs none of their frames), up to the next tick that decides: each of those ticks is read (its report and link
+    state first, as the tick reads them), its world step requested and its vehicle tick flown, so the world computes
+    the steps back to back while this process turns their frames into snapshots, tick by tick, in order. Every tick
+    is the one the loop would read without flying ahead: the same decisions."""
+
+    MAX_AHEAD = 16  # ticks read ahead at most (a decision every second, 0.2 s ticks: 4 ticks between decisions)
+
+    def __init__(self, veh, source, health, timer, t0: float, duration_s: float, tick_s: float, ahead: bool):
+        from collections import deque
+
+        self.veh, self.source, self.health, self.timer = veh, source, health, timer
+        self.t0, self.duration_s, self.tick_s, self.ahead = t0, duration_s, tick_s, ahead
+        self.world_end = 0.0
+        self.queue: deque[_Tick] = deque()
+
+    def _read(self, next_decide: float) -> _Tick:
+        """The tick that starts now; ahead, its world step is requested and, unless it decides, its vehicle tick
+        flown."""
+        from wi2sar.sim.world import Pose
+
+        veh, timer = self.veh, self.timer
+        rel_t = veh.now() - self.t0
+        if rel_t >= self.duration_s:
+            return _Tick(rel_t, "duration")
+        why = veh.stop_reason()
+        if why is not None:
+            return _Tick(rel_t, why)
+        tw = timer.mark()
+        pos_true, rot_true = veh.truth_pose()
+        window = _world_window(rel_t, self.world_end, self.tick_s)
+        self.world_end = window[1]
+        due = rel_t >= next_decide - 0.5 * self.tick_s  # the tick nearest the due time (sums of ticks drift)
+        if not self.ahead:
+            return _Tick(rel_t, None, pos_true, rot_true, window, due)
+        self.source.step_begin(*window, Pose(pos_true, rot_true))
+        tw = timer.add("radio source", tw)
+        if due:  # its vehicle tick waits for its decisions
+            return _Tick(rel_t, None, pos_true, rot_true, window, due)
+        rep, vstate = veh.reported(), self.health.read(veh)
+        veh.advance(self.tick_s)
+        timer.add("vehicle + MAVLink", tw)
+        return _Tick(rel_t, None, pos_true, rot_true, window, due, True, rep, vstate)
+
+    def fly_ahead(self, next_decide: float) -> None:
+        """Read the ticks ahead up to the next one that decides (or ends), when the world runs apart."""
+        q = self.queue
+        while self.ahead and len(q) < self.MAX_AHEAD and (not q or (q[-1].early and q[-1].end is None)):
+            q.append(self._read(next_decide))
+
+    def next(self, next_decide: float) -> _Tick:
+        """The next tick: read ahead already, else now."""
+        return self.queue.popleft() if self.queue else self._read(next_decide)
+
+    def captures(self, tk: _Tick) -> list:
+        """The tick's captures: its world step (requested when it was read, where the world runs apart)."""
+        from wi2sar.sim.world import Pose
+
+        tw = self.timer.mark()
+        caps = self.source.step_end() if self.ahead else self.source.step(*tk.window, Pose(tk.pos_true, tk.rot_true))
+        self.timer.add("radio source", tw)
+        return caps
 
 
 def _world_window(rel_t: float, world_end: float, tick_s: float) -> tuple[float, float]:

@@ -35,7 +35,8 @@ class JsonLog:
 class Recorder:
     """Every log of one mission in ``out``. ``flush_s``: lines gathered for this long (a simulated mission at 100x
     real time; 0 = every line at once, as on a real flight); ``ring_max_bytes`` / ``ring_max_files``: the
-    target-frame ring's bounds; ``source``: the radio source (its NIC ids and BSSIDs name the per-NIC files)."""
+    target-frame ring's bounds; ``source``: the radio source (its NIC ids and BSSIDs name the per-NIC files; a
+    source with ``nic_recorder(directory)`` writes them itself)."""
 
     def __init__(self, out: str | Path, source, flush_s: float = 0.0, ring_max_bytes: int = 64 << 20,
                  ring_max_files: int = 16):
@@ -58,7 +59,10 @@ class Recorder:
             self.events.write("fault", 0.0, what=f"telemetry log not written ({exc})")
         self.ring = PcapngRing(self.out, list(source.nic_ids), max_bytes=ring_max_bytes, max_files=ring_max_files,
                                prefix="frames")
-        self.nic = NicRecorder.for_source(self.out / "nic", source)
+        # the per-NIC files: the source's own where it keeps them (the simulated world in a process of its own
+        # records each step's captures there, with the same NicRecorder), else written here
+        self.nic = (source.nic_recorder(self.out / "nic") if hasattr(source, "nic_recorder")
+                    else NicRecorder.for_source(self.out / "nic", source))
 
     def event(self, name: str, t_s: float, /, **kw) -> None:
         self.events.write(name, t_s, **kw)

@@ -29,8 +29,10 @@ import numpy as np
 class WorldProcess:
     """A :class:`wi2sar.sim.world.RadioWorld` (built from the same arguments) in a child process, with its
     interface: ``nic_ids``, ``bssids``, ``stations``, ``counters``, ``step``; and ``step_begin`` / ``step_end``,
-    the step split so the caller works while the child computes. The child builds the world while the caller
-    goes on (``nic_ids`` and ``bssids`` are the layout's, known at once)."""
+    the step split so the caller works while the child computes (several steps may be begun: their captures come
+    back in order). The child builds the world while the caller goes on (``nic_ids`` and ``bssids`` are the
+    layout's, known at once). :meth:`nic_recorder`: the per-NIC capture files written by the child, each step's
+    captures as it computes them (the mission's recorder, :class:`wi2sar.mission.recorder.Recorder`, asks)."""
 
     def __init__(self, scenario, layout, seed: int = 0, template=None, offsets_db=None):
         from wi2sar.sim.world import nic_groups, nic_mac
@@ -41,7 +43,7 @@ class WorldProcess:
         while _IDLE and (_IDLE[-1][3] != os.getpid() or _IDLE[-1][0].poll() is not None):
             _IDLE.pop()  # ended, or this process's parent's (a fork): not ours to talk to
         self._proc, self._req, self._ans = _IDLE.pop()[:3] if _IDLE else _spawn()
-        self._pending = False
+        self._pending = 0  # steps begun whose captures are not read yet
         self._broken: RuntimeError | None = None
         self._state = None  # (stations, counters) as of the last step, fetched when read
         self._send(("build", scenario, layout, int(seed), template,
@@ -83,17 +85,20 @@ class WorldProcess:
 
     # -- the world's interface
     def step_begin(self, t0_s: float, t1_s: float, pose) -> None:
-        """Start :meth:`wi2sar.sim.world.RadioWorld.step` over [t0, t1) with the drone at ``pose``."""
+        """Start :meth:`wi2sar.sim.world.RadioWorld.step` over [t0, t1) with the drone at ``pose`` (after the steps
+        begun before it)."""
         self._wait_ready()
         self._send(("step", float(t0_s), float(t1_s), np.asarray(pose.pos_ned, float).tolist(),
                     np.asarray(pose.rotation, float).tolist()))  # floats: a list pickles faster than an array
-        self._pending = True
+        self._pending += 1
         self._state = None
-        self.requested = (float(t0_s), float(t1_s))
 
     def step_end(self) -> list:
-        """The captures of the step begun last, as (nic, t_s, frame bytes) tuples (waits for them)."""
-        self._pending = False
+        """The captures of the earliest step begun and not read yet, as (nic, t_s, frame bytes) tuples (waits for
+        them)."""
+        if not self._pending:
+            raise RuntimeError("radio world process: no step begun")
+        self._pending -= 1
         return self._recv()
 
     def step(self, t0_s: float, t1_s: float, pose) -> list:
@@ -103,7 +108,7 @@ class WorldProcess:
     def _fetch(self):
         if self._state is None:
             self._wait_ready()
-            if self._pending:
+            while self._pending:  # the state after every step begun
                 self.step_end()
             self._send(("state",))
             self._state = self._recv()
@@ -117,6 +122,14 @@ class WorldProcess:
     @property
     def counters(self) -> dict:
         return self._fetch()[1]
+
+    def nic_recorder(self, directory) -> _NicFiles:
+        """The per-NIC capture files (:class:`wi2sar.runtime.records.NicRecorder` of this world, in ``directory``)
+        kept by the child: it records each step's captures, with the step's start, after answering it (the same
+        files as a recorder in this process writes, off this process's loop). Not waited for: the child answers
+        only an error (raised at the next answer read)."""
+        self._send(("nic", str(directory)))
+        return _NicFiles(self)
 
     def pin_away(self, cpu: int) -> None:
         """Run the world on a CPU other than ``cpu`` (the mission's), where this process may use one."""
@@ -134,6 +147,25 @@ class WorldProcess:
             return
         self._broken = self._broken or RuntimeError("radio world process: closed")
         _end(self._proc, self._req, self._ans)
+
+
+class _NicFiles:
+    """:meth:`WorldProcess.nic_recorder`: the recorder's per-NIC files, written in the world's process."""
+
+    def __init__(self, world: WorldProcess):
+        self._world = world
+
+    def write(self, captures, t0_s: float | None = None) -> None:
+        """Nothing to do here: the child recorded the step's captures when it computed them."""
+
+    def close(self, stations=()) -> None:
+        """Write what is buffered and close the files (with the world's truth, ``truth.jsonl``, when ``stations``
+        are given: the child's own, which they are)."""
+        w = self._world
+        while w._pending:  # every begun step is recorded first
+            w.step_end()
+        w._send(("nic-close", len(stations) > 0))
+        w._recv()
 
 
 _IDLE: list = []  # (process, request pipe, answer pipe, owner pid) of a child no mission uses
@@ -192,7 +224,7 @@ def _serve(r_fd: int, w_fd: int) -> None:
         pickle.dump((kind, value), ans, protocol=pickle.HIGHEST_PROTOCOL)
         ans.flush()
 
-    world = None
+    world = nic = None
     while True:
         try:
             msg = pickle.load(req)
@@ -203,15 +235,30 @@ def _serve(r_fd: int, w_fd: int) -> None:
                 from wi2sar.sim.world import Pose
 
                 # plain tuples: a NamedTuple pickles 8x slower (what the mission reads is the fields, in order)
-                answer("ok", list(map(tuple, world.step(msg[1], msg[2], Pose(np.array(msg[3]), np.array(msg[4]))))))
+                caps = list(map(tuple, world.step(msg[1], msg[2], Pose(np.array(msg[3]), np.array(msg[4])))))
+                answer("ok", caps)
+                if nic is not None:  # recorded after the answer: the mission goes on meanwhile
+                    nic.write(caps, msg[1])
             elif msg[0] == "build":
                 from wi2sar.sim.world import RadioWorld
 
                 _, sc, layout, seed, template, offsets, env = msg
+                if nic is not None:  # the last mission's files, left open by a mission that failed
+                    nic.close()
+                    nic = None
                 for k in [k for k in os.environ if k.startswith("WI2SAR_") and k not in env]:
                     del os.environ[k]  # the caller's settings as of this mission (the cache folder, ...)
                 os.environ.update(env)
                 world = RadioWorld(sc, layout, seed, template=template, offsets_db=offsets)
+                answer("ok", None)
+            elif msg[0] == "nic":
+                from wi2sar.runtime.records import NicRecorder
+
+                nic = NicRecorder.for_source(msg[1], world)  # no answer (the caller does not wait for it)
+            elif msg[0] == "nic-close":
+                nic, done = None, nic
+                if done is not None:
+                    done.close(world.stations if msg[1] else ())
                 answer("ok", None)
             elif msg[0] == "state":
                 answer("ok", (world.stations, dict(world.counters)))
