@@ -370,8 +370,8 @@ def _fly(parts: _Parts, vehicle: str, speed: float | None, progress: bool, tick_
                 veh.advance(tick_s)
                 tw = timer.add("vehicle + MAVLink", tw)
             ticks.fly_ahead(next_decide)
-            if speed:
-                lag = (veh.now() - t0) / speed - (time.perf_counter() - wall_loop0)
+            if speed:  # paced by this tick's end (the vehicle's clock may be ticks ahead: _Ticks)
+                lag = ((rel_t + tick_s) if ahead else (veh.now() - t0)) / speed - (time.perf_counter() - wall_loop0)
                 if lag > 0:
                     time.sleep(lag)
             if bar is not None and int(rel_t) > bar.n:
