@@ -387,3 +387,29 @@ def test_the_small_kernel_compile_options_change_speed_not_results(finder):
     plain = jax.jit(fusion.step._fun, static_argnames=("params",))(*args, params=p)
     np.testing.assert_allclose(np.asarray(ours[1]), np.asarray(plain[1]), rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(np.asarray(ours[0].logp), np.asarray(plain[0].logp), rtol=1e-5, atol=1e-4)
+
+
+def test_the_compile_option_check_is_kept_in_the_cache(tmp_path, monkeypatch):
+    """XLA's answer on the small-kernel options is kept (per jaxlib): a later process reads it without compiling."""
+    import jax
+
+    from wi2sar.doa import xla_options
+
+    monkeypatch.setenv("WI2SAR_CACHE", str(tmp_path))
+    good, bad = tuple(sorted(xla_options.SMALL_KERNELS.items())), (("xla_cpu_no_such_option_anywhere", "1"),)
+    xla_options.supported.cache_clear()
+    try:
+        first = xla_options.supported(good), xla_options.supported(bad)
+        assert first[1] == {} and len(list((tmp_path / "xla-options").glob("*.txt"))) == 2
+        xla_options.supported.cache_clear()
+
+        compiled = []
+
+        def no_compiling(*a, **k):
+            compiled.append(a)
+            raise RuntimeError("compiled again")
+
+        monkeypatch.setattr(jax, "jit", no_compiling)
+        assert (xla_options.supported(good), xla_options.supported(bad)) == first and compiled == []
+    finally:
+        xla_options.supported.cache_clear()

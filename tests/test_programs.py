@@ -206,3 +206,22 @@ def test_a_damaged_cached_table_is_logged_and_computed_again(tmp_path, monkeypat
         again = cache.cached_arrays("t", "k", lambda: (np.arange(4.0),))
     assert "damaged" in caplog.text and np.array_equal(made[0], again[0])
     assert np.array_equal(np.load(tmp_path / "t" / "k.npz")["a0"], np.arange(4.0))  # kept again
+
+
+def test_the_estimator_table_read_back_from_the_cache_is_the_one_built(finder, tmp_path, monkeypatch):
+    monkeypatch.setenv("WI2SAR_CACHE", str(tmp_path))
+    tpl, lay, nz = finder.template, finder.layout, finder.noise
+    args = (lay.look_dirs(), np.eye(3), nz.sigma_for(lay.tags), nz.bias_for(lay.tags), nz.prior_bins_deg,
+            nz.prior_logp)
+    built = est.make_table(est.make_beam(tpl, lay.look_dirs()), *args[2:])
+    first, again = est.cached_table(tpl, *args), est.cached_table(tpl, *args)
+    assert len(list((tmp_path / "tables").glob("*.npz"))) == 1
+    want = jax.tree_util.tree_leaves(built)
+    for table in (first, again):
+        assert jax.tree_util.tree_structure(table) == jax.tree_util.tree_structure(built)
+        for x, y in zip(jax.tree_util.tree_leaves(table), want, strict=True):
+            assert np.asarray(x).dtype == np.asarray(y).dtype
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    other = est.cached_table(tpl, *args[:3], np.asarray(args[3]) + 0.5, *args[4:])  # other offsets: another table
+    assert len(list((tmp_path / "tables").glob("*.npz"))) == 2
+    assert not np.array_equal(np.asarray(other.gains), np.asarray(first.gains))

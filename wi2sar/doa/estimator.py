@@ -172,6 +172,37 @@ def make_table(beam: Beam, sigma_db: np.ndarray, offsets_db: np.ndarray, prior_b
                  on_device(bins[0], dtype), on_device(step, dtype), neighbour_table(dirs_np, dtype=dtype), beam)
 
 
+def cached_table(template, look_dirs_lens: np.ndarray, mount_rotation: np.ndarray | None, sigma_db: np.ndarray,
+                 offsets_db: np.ndarray, prior_bins_deg: np.ndarray, prior_logp: np.ndarray,
+                 spacing_deg: float = 6.0, dtype=jnp.float32) -> Table:
+    """``make_table(make_beam(template, look_dirs_lens, mount_rotation, dtype), ...)``, computed once per content and
+    kept in the user's cache (:mod:`wi2sar.cache`; the key hashes every input, the ``wi2sar`` source and the JAX
+    version): a flight process's startup then neither loads nor runs the three programs that build it (~0.1 s).
+    The same arrays either way (tests/test_programs.py)."""
+    from wi2sar import cache
+    from wi2sar.doa.programs import _source_digest
+
+    ta = template if isinstance(template, TemplateArrays) else template_arrays(template)
+    rot = np.eye(3) if mount_rotation is None else np.asarray(mount_rotation, float)
+    f = np.asarray
+
+    def build() -> tuple:
+        table = make_table(make_beam(ta, look_dirs_lens, rot, dtype), sigma_db, offsets_db, prior_bins_deg,
+                           prior_logp, spacing_deg, dtype)
+        return tuple(np.asarray(x) for x in jax.tree_util.tree_leaves(table))
+
+    tag = f"estimator-table-v1\0{_source_digest()}\0{jax.__version__}\0{np.dtype(dtype).str}\0{spacing_deg!r}"
+    key = cache.content_key(tag.encode(), f(ta.gain_db), f(ta.dtheta_rad), f(look_dirs_lens, float), rot,
+                            f(sigma_db, float), f(offsets_db, float), f(prior_bins_deg, float), f(prior_logp, float))
+    leaves = cache.cached_arrays("tables", key, build)
+    return jax.tree_util.tree_unflatten(_TABLE_TREE, [on_device(x, x.dtype) for x in leaves])
+
+
+# a Table's tree (its leaves in order), for tables read back from the cache
+_TABLE_TREE = jax.tree_util.tree_structure(Table(*range(10), Neighbours(*range(4)),
+                                                 Beam(0, TemplateArrays(0, 0), 0, 0)))
+
+
 def usable(rss_dbm: jax.Array, floor_dbm: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(observed, censored) masks (..., N): observed = a real reading above the floor; censored = a reading at or
     below a known floor (floor -inf: none). Missing (NaN, <= -127) is neither."""
@@ -321,7 +352,8 @@ def estimate_one(table: Table, rss_dbm, floor_dbm, rot, params: Params = DEFAULT
 register_outputs(Packet, Estimate)  # the programs' outputs (wi2sar.doa.programs)
 
 
-__all__ = ["Params", "Beam", "Table", "Packet", "Estimate", "make_beam", "beam_gains", "make_table", "usable",
+__all__ = ["Params", "Beam", "Table", "Packet", "Estimate", "make_beam", "beam_gains", "make_table", "cached_table",
+           "usable",
            "profiled_loglik", "gain_block", "censored_penalty", "look_logprior", "packets",
            "log_prior",
            "posterior_logits", "tempered_mean", "estimate_batch", "estimate_one", "MISSING_DBM"]

@@ -67,9 +67,9 @@ class DirectionFinder:
             raise UserError("mount_rotation: expected a 3 x 3 rotation matrix (lens -> body)")
         self.dtype = dtype or jnp.float32
         self.np_dtype = np.dtype(self.dtype)  # inputs are converted in numpy: a jnp conversion is a dispatch each
-        beam = est.make_beam(template, layout.look_dirs(), self.mount_rotation, self.dtype)
-        self.table = est.make_table(beam, self.noise.sigma_for(layout.tags), self.noise.bias_for(layout.tags),
-                                    self.noise.prior_bins_deg, self.noise.prior_logp, spacing_deg, self.dtype)
+        self.table = est.cached_table(template, layout.look_dirs(), self.mount_rotation,
+                                      self.noise.sigma_for(layout.tags), self.noise.bias_for(layout.tags),
+                                      self.noise.prior_bins_deg, self.noise.prior_logp, spacing_deg, self.dtype)
 
     @classmethod
     def from_files(cls, template_path: str | Path, layout_path: str | Path, **kwargs) -> DirectionFinder:

@@ -18,16 +18,26 @@ SMALL_KERNELS = {"xla_cpu_experimental_ynn_fusion_type": ""}
 
 @functools.cache
 def supported(options: tuple[tuple[str, str], ...]) -> dict:
-    """``options`` as a dict when this XLA accepts all of them, else {}."""
+    """``options`` as a dict when this XLA accepts all of them, else {}. The answer is kept in the user's cache
+    (:mod:`wi2sar.cache`) per jaxlib version: the check compiles a program (~20 ms of each startup)."""
     import jax
+    import jaxlib
     import numpy as np
 
+    from wi2sar import cache
+
     opts = dict(options)
+    key = cache.content_key(f"xla-options-v1\0{jaxlib.__version__}\0{jax.default_backend()}\0{options!r}".encode())
+    kept = cache.read_bytes("xla-options", key, ".txt")
+    if kept in (b"yes", b"no"):
+        return opts if kept == b"yes" else {}
     try:
         jax.jit(lambda x: x + 1, compiler_options=opts).lower(np.float32(0)).compile()
+        ok = True
     except Exception:  # an older XLA: "No such compile option" (a JaxRuntimeError, not a user error)
-        return {}
-    return opts
+        ok = False
+    cache.write_bytes("xla-options", key, ".txt", b"yes" if ok else b"no")
+    return opts if ok else {}
 
 
 def jit_small_kernels(fun=None, static_argnames: tuple[str, ...] = ()):

@@ -14,7 +14,8 @@ plan outlasts 15 minutes; the report says where the loop's time goes (radio worl
 aggregation, estimator, fusion, checks + decisions, vehicle + MAVLink), in wall and in CPU seconds; the sections
 cover the whole loop. With the radio world in a process of its own (``world_process``, where a second CPU is free:
 :mod:`wi2sar.sim.world_process`), "radio source" is the loop's wait for the world's steps (and their transfer),
-not the world's own time, which overlaps the vehicle's ticks and the frame path.
+not the world's own time, which overlaps the vehicle's ticks and the frame path (the vehicle flies ahead through
+the ticks that decide nothing), and "nic recording" is near zero (the world's process writes the NIC files).
 """
 
 from __future__ import annotations

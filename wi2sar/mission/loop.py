@@ -332,7 +332,6 @@ def _fly(parts: _Parts, vehicle: str, speed: float | None, progress: bool, tick_
     bar = _bar(progress, sc)
     try:
         while True:  # --- the loop: the clock, and the parts in the paper's order
-            tw = timer.mark()
             tk = ticks.next(next_decide)
             if tk.end is not None:  # the duration, or the vehicle landed (whoever brought it down) / flight time
                 if tk.end != "duration":
@@ -493,11 +492,10 @@ class _Ticks:
         window = _world_window(rel_t, self.world_end, self.tick_s)
         self.world_end = window[1]
         due = rel_t >= next_decide - 0.5 * self.tick_s  # the tick nearest the due time (sums of ticks drift)
-        if not self.ahead:
-            return _Tick(rel_t, None, pos_true, rot_true, window, due)
-        self.source.step_begin(*window, Pose(pos_true, rot_true))
+        if self.ahead:
+            self.source.step_begin(*window, Pose(pos_true, rot_true))
         tw = timer.add("radio source", tw)
-        if due:  # its vehicle tick waits for its decisions
+        if not self.ahead or due:  # its vehicle tick flies after its frames (a deciding tick: after its decisions)
             return _Tick(rel_t, None, pos_true, rot_true, window, due)
         rep, vstate = veh.reported(), self.health.read(veh)
         veh.advance(self.tick_s)

@@ -2,10 +2,14 @@
 
 A tick of the simulated mission is radio world, frames, estimation, decisions, vehicle, in that order, and each
 needs the one before. Except on a tick without a decision (four ticks in five): the vehicle's tick then needs
-nothing of this tick's frames, so :func:`wi2sar.mission.loop.run_mission` flies it while this process computes
-the world's step (both are pure Python, so a thread would wait for the GIL; a process runs on the second CPU).
-The world is the same :class:`wi2sar.sim.world.RadioWorld`, stepped with the same poses in the same order: the
-captures are the same bytes, and so is everything decided from them (tests/test_mission_parts.py).
+nothing of this tick's frames, so :func:`wi2sar.mission.loop.run_mission` flies the vehicle ahead through those
+ticks up to the next that decides, asking for each one's step as the vehicle gets there, and this process computes
+the steps back to back while the mission's turns their frames into snapshots (both are pure Python, so a thread
+would wait for the GIL; a process runs on the second CPU). The world is the same
+:class:`wi2sar.sim.world.RadioWorld`, stepped with the same poses in the same order: the captures are the same
+bytes, and so is everything decided from them (tests/test_mission_parts.py). The child also writes the per-NIC
+capture files (``OUT/nic``) as it computes each step, off the mission's loop. It never imports JAX (its import
+was about 0.5 s of each mission's startup).
 
 The child is ``python -m wi2sar.sim.world_process R W`` with two pipe descriptors (not ``multiprocessing``, whose
 spawn re-imports the caller's main script); requests and answers are pickles. A mission's child is kept idle for
