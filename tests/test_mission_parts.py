@@ -431,3 +431,24 @@ def test_steps_begun_ahead_come_back_in_order_and_the_child_records_the_same_nic
     assert "truth.jsonl" in names and names == sorted(p.name for p in (tmp_path / "apart").iterdir())
     for name in names:
         assert (tmp_path / "here" / name).read_bytes() == (tmp_path / "apart" / name).read_bytes(), name
+
+
+def test_a_prestarted_world_process_is_the_one_the_next_world_uses(root):
+    """``wi2sar mission`` starts the world's process before its imports (prestart); the next world is built in it,
+    and knows its number of stations before it is built."""
+    from wi2sar.array import load_layout
+    from wi2sar.sim import world_process
+    from wi2sar.sim.scenario import load_scenario
+    from wi2sar.sim.world import Pose
+
+    if not world_process.available():
+        pytest.skip("one CPU: no world process")
+    sc = load_scenario(root / "design" / "scenarios" / "paper-large-area.toml")
+    world_process.prestart()
+    child = world_process._IDLE[-1][0]
+    wp = world_process.WorldProcess(sc, load_layout(sc.resolve(sc.drone.layout)), 3)
+    try:
+        assert wp._proc is child and wp.n_stations == len(wp.stations) > len(sc.victims)
+        assert isinstance(wp.step(0.0, 0.2, Pose(np.array([0.0, 0.0, -30.0]), np.eye(3))), list)
+    finally:
+        wp.close()

@@ -53,6 +53,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    if args.radio == "sim" and args.vehicle == "sim" and not args.replay:  # the world's process starts meanwhile
+        from wi2sar.sim.world_process import prestart
+
+        prestart()
     from wi2sar.doa.finder import flight_client, low_latency_dispatch
     from wi2sar.errors import UserError
 

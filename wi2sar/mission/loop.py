@@ -110,12 +110,19 @@ def run_mission(sc: Scenario, out_dir: str | Path, seed: int | None = None, vehi
         from wi2sar.sim.world_process import available
 
         world_process = simulated and available()
-    parts = _build(sc, out_dir, seed, vehicle, tick_s, decide_s, radio, settings, world_process and simulated)
-    token = cpu.pin() if simulated else None
+    # with the world in a process of its own, this one is pinned to one CPU from the start and the world's built and
+    # stepped on another (its build, ~0.3 s alone, took ~1 s beside the estimator's warm-up on both CPUs); with the
+    # world here, after its tables and the jitted programs were built on all of them
+    token = cpu.pin() if simulated and world_process else None
+    try:
+        parts = _build(sc, out_dir, seed, vehicle, tick_s, decide_s, radio, settings, world_process and simulated,
+                       away_from=token)
+    except BaseException:
+        cpu.unpin(token)
+        raise
+    token = token or (cpu.pin() if simulated else None)
     apart = hasattr(parts.source, "step_begin")  # the world in its own process
     try:
-        if token is not None and apart:
-            parts.source.pin_away(token[0])
         result = _fly(parts, vehicle, speed, progress, tick_s, decide_s, write_pictures, explore_rate_hz, limits)
     finally:
         cpu.unpin(token)
@@ -147,8 +154,9 @@ class _Parts(NamedTuple):
 
 
 def _build(sc: Scenario, out_dir: str | Path, seed: int | None, vehicle: str, tick_s: float, decide_s: float, radio,
-           settings, world_process: bool = False) -> _Parts:
-    """The parts of a mission (see :func:`run_mission`), the jitted estimator and fusion compiled."""
+           settings, world_process: bool = False, away_from=None) -> _Parts:
+    """The parts of a mission (see :func:`run_mission`), the jitted estimator and fusion compiled. ``away_from``:
+    (cpu, CPUs allowed) of this process, pinned: the world's process runs on another."""
     import jax  # noqa: F401 -- import before timing (first import is slow)
 
     enable_compile_cache()
@@ -192,7 +200,8 @@ def _build(sc: Scenario, out_dir: str | Path, seed: int | None, vehicle: str, ti
     elif world_process:
         from wi2sar.sim.world_process import WorldProcess
 
-        source = WorldProcess(sc, layout, seed, template=template, offsets_db=noise.bias_for(layout.tags))
+        source = WorldProcess(sc, layout, seed, template=template, offsets_db=noise.bias_for(layout.tags),
+                              away_from=away_from)
     else:
         source = RadioWorld(sc, layout, seed, template=template, offsets_db=noise.bias_for(layout.tags))
     # built and compiled while the other parts are built: joined before anything connects
@@ -231,10 +240,17 @@ def _build(sc: Scenario, out_dir: str | Path, seed: int | None, vehicle: str, ti
               nics=list(source.nic_ids),
               spacing_m=splan.spacing_m, legs=len(splan.legs_ne_m), detection=splan.detection,
               networks=[n.ssid for n in sc.networks], victims=len(sc.victims),
-              bystanders=len(source.stations) - len(sc.victims), faults=[f.kind for f in sc.faults],
+              bystanders=_n_stations(source) - len(sc.victims),
+              faults=[f.kind for f in sc.faults],
               mount_rotation_deg=list(sc.drone.mount_rotation_deg), aggregate_timeout_s=settings.aggregate_timeout_s)
     return _Parts(sc, seed, wall0, timer, beam_desc, source, rec, pipeline, estimation, spacing, splan, items, plan,
                   ground_down_m)
+
+
+def _n_stations(source) -> int:
+    """The source's number of stations; the world's process knows it before its world is built."""
+    n = getattr(source, "n_stations", None)
+    return len(source.stations) if n is None else n
 
 
 def _background(fn) -> futures.Future:

@@ -38,11 +38,13 @@ class WorldProcess:
     layout's, known at once). :meth:`nic_recorder`: the per-NIC capture files written by the child, each step's
     captures as it computes them (the mission's recorder, :class:`wi2sar.mission.recorder.Recorder`, asks)."""
 
-    def __init__(self, scenario, layout, seed: int = 0, template=None, offsets_db=None):
+    def __init__(self, scenario, layout, seed: int = 0, template=None, offsets_db=None, away_from=None):
         from wi2sar.sim.world import nic_groups, nic_mac
 
         self.nic_ids = list(nic_groups(layout))
         self.bssids = {nic: nic_mac(k) for k, nic in enumerate(self.nic_ids)}
+        # the world's stations are the scenario's victims and bystanders (RadioWorld), so their number is known now
+        self.n_stations = len(scenario.victims) + sum(b.count for b in scenario.bystanders)
         # a child the last mission of this process left idle (its imports done), else a new one
         while _IDLE and (_IDLE[-1][3] != os.getpid() or _IDLE[-1][0].poll() is not None):
             _IDLE.pop()  # ended, or this process's parent's (a fork): not ours to talk to
@@ -50,6 +52,8 @@ class WorldProcess:
         self._pending = 0  # steps begun whose captures are not read yet
         self._broken: RuntimeError | None = None
         self._state = None  # (stations, counters) as of the last step, fetched when read
+        if away_from is not None:  # (cpu, the CPUs allowed): built and stepped on another CPU than the mission's
+            self._send(("pin", int(away_from[0]), sorted(away_from[1])))
         self._send(("build", scenario, layout, int(seed), template,
                     None if offsets_db is None else np.asarray(offsets_db, float),
                     {k: v for k, v in os.environ.items() if k.startswith("WI2SAR_")}))
@@ -134,12 +138,6 @@ class WorldProcess:
         only an error (raised at the next answer read)."""
         self._send(("nic", str(directory)))
         return _NicFiles(self)
-
-    def pin_away(self, cpu: int) -> None:
-        """Run the world on a CPU other than ``cpu`` (the mission's), where this process may use one."""
-        self._wait_ready()
-        self._send(("pin", int(cpu)))
-        self._recv()
 
     def close(self) -> None:
         """Done with the world: its child is kept idle for this process's next mission (one at most), else ended
@@ -266,15 +264,23 @@ def _serve(r_fd: int, w_fd: int) -> None:
                 answer("ok", None)
             elif msg[0] == "state":
                 answer("ok", (world.stations, dict(world.counters)))
-            elif msg[0] == "pin":
-                others = sorted(os.sched_getaffinity(0) - {msg[1]}) if hasattr(os, "sched_getaffinity") else []
-                if others:
-                    os.sched_setaffinity(0, {others[0]})
-                answer("ok", None)
+            elif msg[0] == "pin":  # no answer (the caller does not wait for it)
+                if hasattr(os, "sched_getaffinity"):
+                    pool = set(msg[2]) if msg[2] else os.sched_getaffinity(0)  # a child started pinned: the caller's
+                    others = sorted(pool - {msg[1]})
+                    if others:
+                        os.sched_setaffinity(0, {others[0]})
             elif msg[0] == "close":
                 return
         except Exception:  # noqa: BLE001 -- handed to the mission's process, which raises it
             answer("error", traceback.format_exc().strip())
+
+
+def prestart() -> None:
+    """Start this process's world child now, idle (its Python and imports, ~0.3 s, then run while this process
+    imports JAX); the next :class:`WorldProcess` builds its world in it. For ``wi2sar mission``, before its imports."""
+    if available() and not any(e[3] == os.getpid() and e[0].poll() is None for e in _IDLE):
+        _IDLE.append((*_spawn(), os.getpid()))
 
 
 def available() -> bool:
@@ -292,4 +298,4 @@ if __name__ == "__main__":
     _serve(int(sys.argv[1]), int(sys.argv[2]))
 
 
-__all__ = ["WorldProcess", "available"]
+__all__ = ["WorldProcess", "available", "prestart"]
