@@ -477,15 +477,17 @@ def _md_gaps(rep: dict) -> list[str]:
             "ambiguous far more often (table below) although their median PR and residual spread match. The mission "
             "figures above are pessimistic in that sense.",
             "- Speed: see `wi2sar bench mission`. On a 2-core VM whose speed varies by up to 2x within an hour, the "
-            "15-min large area ran 98, 93 and 102x real time with startup in three runs of this build, alternating "
-            "with the build before it, which ran 79, 84 and 94x; the target is 100x. Startup went from 2.3-3.3 s to "
-            "1.6-1.9 s (jitted programs kept across processes, the world's tables built without competing for the "
-            "GIL). The radio world now steps in a process of its own, overlapping the vehicle's ticks: the loop's "
-            "wait for it is 18-23 % of the loop (it was 30 %), but the loop's other parts run about 10 % slower "
-            "beside it: in those runs the loop took 7.2, 7.7 and 7.1 s against 8.6, 7.3 and 7.1 s, and in a slow spell "
-            "6.3, 8.7 and 8.3 s against 9.2, 11.4 and 12.3 s (the world's process on against off, alternating). The "
-            "MAVLink link takes 28-31 % of the loop, the estimator with its fusion 29-30 %, parsing and aggregation "
-            "15-18 %: no one part holds the time.", ""]
+            "15-min large area ran 98, 102, 71, 65, 79, 113, 95 and 85x real time with startup in eight runs of this "
+            "build, alternating with the previous session's last build, which ran 64, 74, 74, 53, 75, 84, 77 and 68x "
+            "(this build ahead in seven of the eight pairs; the machine was slower than in the session before, when "
+            "that build ran 81-104x); the target is 100x. Startup went from 1.8-2.9 s to 0.9-1.5 s: the world's "
+            "process no longer imports JAX, a kept program is lowered without importing scipy.linalg, the estimator's "
+            "table is converted on the host and kept in the user cache (29 programs compiled or loaded at startup, "
+            "now 8), and the mission pins itself from the start so the world builds on the other CPU. The vehicle now "
+            "flies ahead through the ticks that decide nothing, so the world computes their steps back to back: the "
+            "loop's wait for the world's steps fell from 1.13 to 0.39 s (one run each). The MAVLink link and the "
+            "estimator with its fusion each take about 30 % of the loop, parsing and aggregation about 17 %: no one "
+            "part holds the time.", ""]
     return out
 
 
