@@ -349,10 +349,11 @@ def test_the_world_in_a_process_of_its_own_flies_the_same_mission_bit_for_bit(tm
 
     sc = load_scenario(root / "design" / "scenarios" / "paper-forest-trial.toml")
     here = run_mission(sc, tmp_path / "here", seed=2, progress=False, write_pictures=False, world_process=False)
+    world_process._end_idle()  # a new child (an earlier test's may have tabulated a beam with JAX: a cold cache)
     apart = run_mission(sc, tmp_path / "apart", seed=2, progress=False, write_pictures=False, world_process=True)
     child = world_process._IDLE[-1][0].pid  # kept for the next mission
     maps = Path(f"/proc/{child}/maps")
-    if maps.exists():  # (Linux) the world's process did not load JAX: its import was ~0.5 s of the startup
+    if maps.exists():  # (Linux) the world's process, its beam tables cached (by the run here), did not load JAX
         assert "jaxlib" not in maps.read_text() and "numpy" in maps.read_text()
     again = run_mission(sc, tmp_path / "again", seed=2, progress=False, write_pictures=False, world_process=True)
     assert world_process._IDLE[-1][0].pid == child  # the same child flew the second world
