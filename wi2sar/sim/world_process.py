@@ -8,8 +8,8 @@ the steps back to back while the mission's turns their frames into snapshots (bo
 would wait for the GIL; a process runs on the second CPU). The world is the same
 :class:`wi2sar.sim.world.RadioWorld`, stepped with the same poses in the same order: the captures are the same
 bytes, and so is everything decided from them (tests/test_mission_parts.py). The child also writes the per-NIC
-capture files (``OUT/nic``) as it computes each step, off the mission's loop. It never imports JAX (its import
-was about 0.5 s of each mission's startup).
+capture files (``OUT/nic``) as it computes each step, off the mission's loop. It does not import JAX (about 0.5 s
+of each mission's startup) unless it tabulates a beam that is not in the user cache yet.
 
 The child is ``python -m wi2sar.sim.world_process R W`` with two pipe descriptors (not ``multiprocessing``, whose
 spawn re-imports the caller's main script); requests and answers are pickles. A mission's child is kept idle for
