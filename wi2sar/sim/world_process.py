@@ -113,11 +113,15 @@ class WorldProcess:
         self.step_begin(t0_s, t1_s, pose)
         return self.step_end()
 
+    def _drain(self) -> None:
+        """Read (and drop) the captures of every step begun: what follows is the world after them."""
+        while self._pending:
+            self.step_end()
+
     def _fetch(self):
         if self._state is None:
             self._wait_ready()
-            while self._pending:  # the state after every step begun
-                self.step_end()
+            self._drain()
             self._send(("state",))
             self._state = self._recv()
         return self._state
@@ -164,8 +168,7 @@ class _NicFiles:
         """Write what is buffered and close the files (with the world's truth, ``truth.jsonl``, when ``stations``
         are given: the child's own, which they are)."""
         w = self._world
-        while w._pending:  # every begun step is recorded first
-            w.step_end()
+        w._drain()  # every begun step is recorded first
         w._send(("nic-close", len(stations) > 0))
         w._recv()
 
@@ -277,7 +280,7 @@ def _serve(r_fd: int, w_fd: int) -> None:
 
 
 def prestart() -> None:
-    """Start this process's world child now, idle (its Python and imports, ~0.3 s, then run while this process
+    """Start this process's world child now, idle (Python's start and NumPy's import then run while this process
     imports JAX); the next :class:`WorldProcess` builds its world in it. For ``wi2sar mission``, before its imports."""
     if available() and not any(e[3] == os.getpid() and e[0].poll() is None for e in _IDLE):
         _IDLE.append((*_spawn(), os.getpid()))
