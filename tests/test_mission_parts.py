@@ -453,3 +453,36 @@ def test_a_prestarted_world_process_is_the_one_the_next_world_uses(root):
         assert isinstance(wp.step(0.0, 0.2, Pose(np.array([0.0, 0.0, -30.0]), np.eye(3))), list)
     finally:
         wp.close()
+
+
+def test_the_world_process_tells_a_waiting_request_from_none_without_blocking():
+    import os
+    import pickle
+
+    from wi2sar.sim.world_process import _Requests, _write_request
+
+    r, w = os.pipe()
+    try:
+        reqs = _Requests(r)
+        assert not reqs.waiting()  # nothing sent: the child records its NIC files meanwhile
+        with os.fdopen(os.dup(w), "wb") as f:
+            _write_request(f, ("step", 0.0, 0.2))
+            _write_request(f, ("state",))
+        assert reqs.waiting()
+        assert reqs.next() == ("step", 0.0, 0.2)
+        assert reqs.waiting()  # the second came in the same read: buffered here, not in the pipe
+        assert reqs.next() == ("state",)
+        assert not reqs.waiting()
+        data = pickle.dumps(("nic", "/x"))
+        os.write(w, len(data).to_bytes(4, "little") + data[:3])  # a request on its way: waiting, read when whole
+        assert reqs.waiting()
+        os.write(w, data[3:])
+        assert reqs.next() == ("nic", "/x")
+        os.close(w)
+        w = None
+        with pytest.raises(EOFError):
+            reqs.next()
+    finally:
+        os.close(r)
+        if w is not None:
+            os.close(w)

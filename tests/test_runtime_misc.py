@@ -63,6 +63,13 @@ def test_ring_and_log_replay(tmp_path, captures):
     for a, b in zip(back, tail, strict=True):
         assert a.data == b.data and abs(a.t_s - b.t_s) < 1e-6 and a.linktype == 127
         assert parse_frame(a.data) == parse_frame(b.data)
+    # a tick's frames written at once roll over at the same frames: the same files, byte for byte
+    with PcapngRing(tmp_path / "ring2", ["monwlan0", "monwlan1"], max_bytes=4000, max_files=3) as ring2:
+        frames = [(f"monwlan{k % 2}", r.t_s, r.data) for k, r in enumerate(recs)]
+        for k in range(0, len(frames), 7):
+            ring2.write_many(frames[k:k + 7])
+    assert [f.name for f in ring2.files()] == [f.name for f in files]
+    assert all(a.read_bytes() == b.read_bytes() for a, b in zip(ring2.files(), files, strict=True))
     evs = list(replay([Source(f, None) for f in files], {"monwlan0": "A", "monwlan1": "B"}))
     assert [e.nic_id for e in evs] == [f"{'AB'[k % 2]}" for k in range(len(recs) - len(back), len(recs))]
     log = SnapshotLog(tmp_path / "s.jsonl")

@@ -42,6 +42,7 @@ import numpy as np
 
 from wi2sar.doa.grid import Neighbours, asin, fibonacci, fibonacci_size, neighbour_table
 from wi2sar.doa.programs import cached_jit, on_device, register_outputs
+from wi2sar.doa.xla_options import jit_small_kernels
 from wi2sar.template.lookup import TemplateArrays, antenna_frames, gains_db, interp, template_arrays
 
 MISSING_DBM = -127.0  # the logs' "no reading" (-127, -128); anything <= this is missing
@@ -332,7 +333,7 @@ def _estimate(table: Table, rss_dbm, floor_dbm, rot, params: Params, look_weight
     return Estimate(u, uw, jnp.where(none, jnp.nan, q), pk.n_heard), pk
 
 
-@cached_jit(static_argnames=("params", "look_weight"))
+@jit_small_kernels(static_argnames=("params", "look_weight"))
 def estimate_batch(table: Table, rss_dbm, floor_dbm, rot, params: Params = DEFAULT_PARAMS, look_weight: float = 1.0
                    ) -> tuple[Estimate, Packet]:
     """Packets rss_dbm (B, N) dBm (NaN / <= -127 missing), floors (B,) dBm (-inf: none), attitudes rot (B, 3, 3)
@@ -341,7 +342,7 @@ def estimate_batch(table: Table, rss_dbm, floor_dbm, rot, params: Params = DEFAU
     return _estimate(table, rss_dbm, floor_dbm, rot, params, look_weight)
 
 
-@cached_jit(static_argnames=("params",))
+@jit_small_kernels(static_argnames=("params",))
 def estimate_one(table: Table, rss_dbm, floor_dbm, rot, params: Params = DEFAULT_PARAMS) -> jax.Array:
     """The flight loop's call: one packet (N,), its floor (), attitude (3, 3) -> one (8,) array [u_body (3),
     u_world (3), quality, n_heard], so the caller converts to numpy once."""

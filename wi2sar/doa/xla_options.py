@@ -2,9 +2,13 @@
 
 Recent XLA:CPU hands reductions and small products to YNNPACK fusions; on a 2,401-cell step each is a library call
 that costs more than its arithmetic. Measured on a 2-core VM (one fusion step, one packet, 3,000 calls, two runs
-each): p50 0.23-0.31 ms with them off against 0.48-0.50 ms on. The batched estimator, whose products are large,
-keeps XLA's default (an 8,192-packet batch, two runs each: 55k and 41k snapshots/s on against 35k and 28k off). The
-option is set per function (``jax.jit(compiler_options=)``) and only where the installed XLA knows it; the check
+each): p50 0.23-0.31 ms with them off against 0.48-0.50 ms on. The estimator (``estimate_batch``,
+``estimate_one``) uses them too: a batch with readings below the floor adds a (B, G, N) Tobit term, an elementwise
+loop that the YNNPACK fusions make slow. A mission's 8-snapshot batch (antennas that listened and did not decode)
+took p50 0.19 ms with them off against 1.1-1.5 ms on (one process, 2,000 calls each); the benchmark's 8,192
+packets without a floor run alike (best of runs, JAX's default dispatch: 112-113k snapshots/s off, 112-124k
+on; one XLA worker: 84-87k off, 68-76k on). Measured on a 2-vCPU VM with jaxlib 0.10.2. The option is set per
+function (``jax.jit(compiler_options=)``) and only where the installed XLA knows it; the check
 compiles a one-line program on the first call, not at import (a JAX backend created at import would ignore
 :func:`wi2sar.doa.finder.low_latency_dispatch`).
 """

@@ -306,15 +306,7 @@ class AutopilotLink:
             self.next_heartbeat_s = now + 1.0
             self._send_heartbeat()
         out = []
-        for _ in range(10000):
-            try:
-                msg = self.master.recv_msg()
-            except Exception as exc:  # noqa: BLE001 -- a malformed frame or a dropped socket never stops the loop
-                self.counters["bad_messages"] += 1
-                self.log.write("bad_data", now, reason=f"{type(exc).__name__}: {exc}"[:200])
-                break
-            if msg is None:
-                break
+        for msg in self._received(now):
             if msg.get_type() == "BAD_DATA":
                 self._bad_data(msg, now)
                 continue
@@ -323,6 +315,36 @@ class AutopilotLink:
         self._run_safety()
         self._keep_streaming(now)
         return out
+
+    def _received(self, now: float, limit: int = 10000):
+        """The messages received since the last poll, in order, each as pymavlink has just posted it (at most
+        ``limit``; a failed read ends them: counted and logged). Over TCP every byte waiting is read at once and
+        parsed with pymavlink's ``parse_buffer``, each message then posted as ``recv_msg`` posts it: the same
+        messages, one read per poll where ``recv_msg`` makes two per message. Other connections (and a TCP one that
+        logs, or has not settled its MAVLink version yet) use ``recv_msg``."""
+        m, n = self.master, 0
+        bulk = (isinstance(m, mavutil.mavtcp) and not m.first_byte and not getattr(m, "logfile", None)
+                and not getattr(m, "logfile_raw", None))
+        try:
+            while n < limit:
+                if not bulk:
+                    msg = m.recv_msg()
+                    if msg is None:
+                        return
+                    n += 1
+                    yield msg
+                    continue
+                data = m.recv(1 << 16)
+                got = m.mav.parse_buffer(data) or ()
+                for msg in got:
+                    m.post_message(msg)  # before the next is posted: a vehicle's first heartbeat sets its system id
+                    n += 1
+                    yield msg
+                if not data and not got:
+                    return
+        except Exception as exc:  # noqa: BLE001 -- a malformed frame or a dropped socket never stops the loop
+            self.counters["bad_messages"] += 1
+            self.log.write("bad_data", now, reason=f"{type(exc).__name__}: {exc}"[:200])
 
     def _bad_data(self, msg, now: float) -> None:
         """Non-MAVLink bytes: printable text is the autopilot's console (logged by line), the rest is counted."""

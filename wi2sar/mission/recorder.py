@@ -79,8 +79,8 @@ class Recorder:
 
     def kept(self, frames) -> None:
         """Target and handshake frames (nic, t_s, bytes) into the ring."""
-        for nic, t, data in frames:
-            self.ring.write(nic, t, data)
+        if frames:
+            self.ring.write_many(frames)
 
     def flush(self) -> None:
         for lg in (self.events, self.decisions, self.snapshots, self.telemetry):

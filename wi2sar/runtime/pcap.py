@@ -267,6 +267,12 @@ def _epb_pack(n: int) -> tuple:
     return st
 
 
+def epb_packer(n: int) -> tuple:
+    """(pack, block length) of an EPB of an ``n``-byte frame: ``pack(6, blen, iface_id, ts_high, ts_low, n, n,
+    data, blen)`` is the whole block (:func:`pcapng_epb`'s bytes), its format kept per length."""
+    return _EPB_PACK.get(n) or _epb_pack(n)
+
+
 def pcapng_idb_ns(name: str, linktype: int = LINKTYPE_RADIOTAP, description: str = "",
                   mac: bytes | None = None) -> bytes:
     """An IDB with nanosecond timestamps (``if_tsresol`` 9), ``if_name``, optional ``if_description`` and

@@ -51,12 +51,25 @@ class PcapngRing:
             old.unlink(missing_ok=True)
 
     def write(self, interface: str, t_s: float, data: bytes) -> None:
-        blk = pcap.pcapng_epb(self._iid[interface], t_s, data)
-        if self.size + len(blk) > self.max_bytes and self.size > 512:
-            self._open()
-        self.fh.write(blk)
-        self.size += len(blk)
-        self.written += 1
+        self.write_many(((interface, t_s, data),))
+
+    def write_many(self, frames) -> None:
+        """(interface, t_s, bytes) frames in order (the blocks :func:`wi2sar.runtime.pcap.pcapng_epb` makes, each
+        packed whole from a format kept per frame length, and written at once)."""
+        buf, iid, packer = bytearray(), self._iid, pcap.epb_packer
+        for interface, t_s, data in frames:
+            n = len(data)
+            pack, blen = packer(n)
+            if self.size + blen > self.max_bytes and self.size > 512:
+                self.fh.write(buf)
+                buf.clear()
+                self._open()
+            ts = max(int(round(t_s * 1e6)), 0)  # microseconds (this ring's IDBs keep pcapng's default resolution)
+            buf += pack(6, blen, iid[interface], ts >> 32, ts & 0xFFFFFFFF, n, n, data, blen)
+            self.size += blen
+            self.written += 1
+        if buf:
+            self.fh.write(buf)
 
     def files(self) -> list[Path]:
         return sorted(self.dir.glob(f"{self.prefix}-*.pcapng"))

@@ -64,8 +64,7 @@ class WorldProcess:
         if self._broken is not None:
             raise self._broken
         try:
-            pickle.dump(msg, self._req, protocol=pickle.HIGHEST_PROTOCOL)
-            self._req.flush()
+            _write_request(self._req, msg)
         except (BrokenPipeError, OSError) as exc:
             raise RuntimeError(f"radio world process: gone ({self._why()})") from exc
 
@@ -195,8 +194,7 @@ def _spawn():
 def _end(proc, req, ans) -> None:
     """End a child: a close request, then a bounded wait, then kill."""
     try:
-        pickle.dump(("close",), req)
-        req.flush()
+        _write_request(req, ("close",))
     except (OSError, ValueError):
         pass
     for f in (req, ans):
@@ -211,6 +209,46 @@ def _end(proc, req, ans) -> None:
         proc.wait()
 
 
+def _write_request(req, msg) -> None:
+    """One request: its pickle's length (4 bytes, little-endian), then the pickle (the child can tell a waiting
+    request from none without blocking: :class:`_Requests`)."""
+    data = pickle.dumps(msg, protocol=pickle.HIGHEST_PROTOCOL)
+    req.write(len(data).to_bytes(4, "little") + data)
+    req.flush()
+
+
+class _Requests:
+    """The child's end of the request pipe: whole requests read off the descriptor into its own buffer."""
+
+    def __init__(self, fd: int):
+        self.fd, self.buf = fd, bytearray()
+
+    def _read(self) -> bool:
+        data = os.read(self.fd, 1 << 16)
+        self.buf += data
+        return bool(data)
+
+    def waiting(self) -> bool:
+        """Is a request here or on its way (bytes of one in the pipe)? Never blocks."""
+        import select
+
+        if self.buf:
+            return True
+        readable, _, _ = select.select([self.fd], [], [], 0.0)
+        return bool(readable)
+
+    def next(self):
+        """The next request (waits for it); EOFError when the pipe is closed."""
+        buf = self.buf
+        while len(buf) < 4 or len(buf) < 4 + int.from_bytes(buf[:4], "little"):
+            if not self._read():
+                raise EOFError
+        n = 4 + int.from_bytes(buf[:4], "little")
+        msg = pickle.loads(buf[4:n])
+        del buf[:n]
+        return msg
+
+
 @atexit.register
 def _end_idle() -> None:
     while _IDLE:
@@ -221,19 +259,36 @@ def _end_idle() -> None:
 
 def _serve(r_fd: int, w_fd: int) -> None:
     """The child: build the world, then answer steps until asked to close (or the pipe closes)."""
+    import gc
     import traceback
+    from collections import deque
 
-    req, ans = os.fdopen(r_fd, "rb"), os.fdopen(w_fd, "wb")
+    req, ans = _Requests(r_fd), os.fdopen(w_fd, "wb")
 
     def answer(kind: str, value) -> None:
         pickle.dump((kind, value), ans, protocol=pickle.HIGHEST_PROTOCOL)
         ans.flush()
 
     world = nic = None
+    unwritten: deque = deque()  # (captures, step start) answered and not yet recorded, in order
+
+    def record(all_of_them: bool) -> None:
+        """The steps' captures into the NIC files, in order: while no request waits (the mission's process is
+        deciding, and the next step needs its decision), or all of them (before anything else reads the files)."""
+        while unwritten and (all_of_them or not req.waiting()):
+            caps, t0_s = unwritten.popleft()
+            if nic is not None:
+                nic.write(caps, t0_s)
+
     while True:
         try:
-            msg = pickle.load(req)
+            record(False)
+        except Exception:  # noqa: BLE001 -- raised in the mission's process at its next answer read
+            answer("error", traceback.format_exc().strip())
+        try:
+            msg = req.next()
         except EOFError:
+            record(True)
             return
         try:
             if msg[0] == "step":
@@ -242,9 +297,11 @@ def _serve(r_fd: int, w_fd: int) -> None:
                 # plain tuples: a NamedTuple pickles 8x slower (what the mission reads is the fields, in order)
                 caps = list(map(tuple, world.step(msg[1], msg[2], Pose(np.array(msg[3]), np.array(msg[4])))))
                 answer("ok", caps)
-                if nic is not None:  # recorded after the answer: the mission goes on meanwhile
-                    nic.write(caps, msg[1])
-            elif msg[0] == "build":
+                if nic is not None:  # recorded after the answer, when no step waits: the mission goes on meanwhile
+                    unwritten.append((caps, msg[1]))
+                continue
+            record(True)
+            if msg[0] == "build":
                 from wi2sar.sim.world import RadioWorld
 
                 _, sc, layout, seed, template, offsets, env = msg
@@ -254,7 +311,12 @@ def _serve(r_fd: int, w_fd: int) -> None:
                 for k in [k for k in os.environ if k.startswith("WI2SAR_") and k not in env]:
                     del os.environ[k]  # the caller's settings as of this mission (the cache folder, ...)
                 os.environ.update(env)
+                gc.unfreeze()  # the last mission's world is garbage now
                 world = RadioWorld(sc, layout, seed, template=template, offsets_db=offsets)
+                # the collector as the mission's loop has it (wi2sar.doa.finder.flight_gc, not imported here: it
+                # imports JAX): the world's tables frozen, generation 0 every 20,000 allocations (frames live briefly)
+                gc.freeze()
+                gc.set_threshold(max(gc.get_threshold()[0], 20_000), *gc.get_threshold()[1:])
                 answer("ok", None)
             elif msg[0] == "nic":
                 from wi2sar.runtime.records import NicRecorder
