@@ -434,6 +434,37 @@ def test_steps_begun_ahead_come_back_in_order_and_the_child_records_the_same_nic
         assert (tmp_path / "here" / name).read_bytes() == (tmp_path / "apart" / name).read_bytes(), name
 
 
+def test_beacons_made_ahead_are_the_frames_the_steps_make(root):
+    """The world's process makes the next beacons while it waits (RadioWorld.prepare): the same captures, with a
+    NIC silent for a while and a jump back in time (a step that starts over)."""
+    import dataclasses
+
+    from wi2sar.array import load_layout
+    from wi2sar.runtime.radiotap import parse_frame
+    from wi2sar.sim.scenario import Fault, load_scenario
+    from wi2sar.sim.world import Pose, RadioWorld
+
+    sc = load_scenario(root / "design" / "scenarios" / "paper-forest-trial.toml")
+    sc = dataclasses.replace(sc, faults=(*sc.faults, Fault("nic-silent", 1.0, 1.5)))
+    layout = load_layout(sc.resolve(sc.drone.layout))
+    plain, ahead = RadioWorld(sc, layout, 5), RadioWorld(sc, layout, 5)
+    victim = next(st for st in plain.stations if st.victim).pos_ned
+    windows = [(0.2 * k, 0.2 * (k + 1)) for k in range(30)] + [(2.0, 2.2), (2.2, 2.4)]
+    got, want = [], []
+    for k, (t0, t1) in enumerate(windows):
+        pose = Pose(np.asarray(victim, float) + [20.0 - k, 0.0, -30.0], np.eye(3))
+        if k % 3:
+            ahead.prepare()
+        got.append([tuple(c) for c in ahead.step(t0, t1, pose)])
+        want.append([tuple(c) for c in plain.step(t0, t1, pose)])
+    assert got == want
+    frames = [(c[0], c[1], parse_frame(c[2])) for caps in want for c in caps]
+    beacons = [(nic, t) for nic, t, f in frames if (f.type, f.subtype) == (0, 8)]
+    assert len({nic for nic, _ in beacons}) == len(plain.nic_ids)  # every NIC's own beacons, made ahead or not
+    silent = plain.nic_ids[0]
+    assert not [t for nic, t in beacons if nic == silent and 1.0 <= t < 2.5]  # none while the first NIC is silent
+
+
 def test_a_prestarted_world_process_is_the_one_the_next_world_uses(root):
     """``wi2sar mission`` starts the world's process before its imports (prestart); the next world is built in it,
     and knows its number of stations before it is built."""

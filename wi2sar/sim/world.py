@@ -134,6 +134,8 @@ class RadioWorld:
         self._tail_size = 1 + 2 * c  # signal fields of the widest NIC; NIC j uses its first 1 + 2 n_j
         self._rt = [(*F.radiotap_prefix(n), 1 + 2 * n) for n in self._n_chains_list]
         self._rt_echo = (*F.radiotap_prefix(0), 0)
+        self._beacons_ahead: dict[int, list] = {}  # beacon index -> its echoes per NIC, made ahead (prepare)
+        self._next_beacon = 0  # the first beacon index no step has emitted yet
         self._due = [True] * len(self.stations)
         self._chan_flags = F.channel_flags(self.freq_mhz)
         self._arange = np.arange(max(self.pool_packets, 4 * self.block * max(len(self.stations), 1)))
@@ -279,19 +281,43 @@ class RadioWorld:
         self.counters["captured"] += 1
         self.out.append(Capture(nic, round(t_s * 1e9) / 1e9, data))
 
-    def _beacons(self, t0: float, t1: float) -> None:
-        """Each NIC's monitor sees its own AP's beacons every 102.4 ms (echoes, no signal): NIC heartbeat."""
-        period = 0.1024
-        k0, k1 = int(np.ceil(t0 / period)), int(np.ceil(t1 / period))
+    BEACON_PERIOD_S = 0.1024
+
+    def _beacon_echoes(self, k: int) -> list:
+        """Beacon k's echo on each NIC, (t_s, bytes), or None where the NIC is silent then."""
         ssid = self.sc.networks[0].ssid
         head, pre, _ = self._rt_echo
+        out = []
         for j, nic in enumerate(self.nic_ids):
-            for k in range(k0, k1):
-                t = k * period + 1e-4 * j
-                if self.faulty_nics and self._nic_silent(nic, t):
-                    continue
-                self._emit(nic, t, head + pre.pack(int(t * 1e6), 0x10, self.freq_mhz, self._chan_flags)
-                           + F.beacon(self._bssid_list[j], ssid, k & 0xFFF, self.sc.radio.channel))
+            t = k * self.BEACON_PERIOD_S + 1e-4 * j
+            if self.faulty_nics and self._nic_silent(nic, t):
+                out.append(None)
+                continue
+            out.append((t, head + pre.pack(int(t * 1e6), 0x10, self.freq_mhz, self._chan_flags)
+                        + F.beacon(self._bssid_list[j], ssid, k & 0xFFF, self.sc.radio.channel)))
+        return out
+
+    def _beacons(self, t0: float, t1: float) -> None:
+        """Each NIC's monitor sees its own AP's beacons every 102.4 ms (echoes, no signal): NIC heartbeat."""
+        period = self.BEACON_PERIOD_S
+        k0, k1 = int(np.ceil(t0 / period)), int(np.ceil(t1 / period))
+        ahead = self._beacons_ahead
+        echoes = [ahead.pop(k, None) or self._beacon_echoes(k) for k in range(k0, k1)]
+        for j, nic in enumerate(self.nic_ids):
+            for per_nic in echoes:
+                e = per_nic[j]
+                if e is not None:
+                    self._emit(nic, e[0], e[1])
+        self._next_beacon = k1
+        for k in [k for k in ahead if k < k1]:  # made for steps that went another way (a jump in time)
+            del ahead[k]
+
+    def prepare(self, n: int = 8) -> None:
+        """Make the echoes of the next ``n`` beacons now (they need no pose): for a caller with idle time (the
+        world's process while the mission decides); the steps then emit the same frames."""
+        for k in range(self._next_beacon, self._next_beacon + n):
+            if k not in self._beacons_ahead:
+                self._beacons_ahead[k] = self._beacon_echoes(k)
 
     # -- the clock ---------------------------------------------------------------------------------------
     def step(self, t0_s: float, t1_s: float, pose: Pose) -> list[Capture]:

@@ -274,7 +274,8 @@ def _serve(r_fd: int, w_fd: int) -> None:
 
     def record(all_of_them: bool) -> None:
         """The steps' captures into the NIC files, in order: while no request waits (the mission's process is
-        deciding, and the next step needs its decision), or all of them (before anything else reads the files)."""
+        deciding, and the next step needs its decision), or all of them (before anything else reads the files).
+        Idle after that, the world makes the next steps' beacons (:meth:`wi2sar.sim.world.RadioWorld.prepare`)."""
         while unwritten and (all_of_them or not req.waiting()):
             caps, t0_s = unwritten.popleft()
             if nic is not None:
@@ -283,6 +284,8 @@ def _serve(r_fd: int, w_fd: int) -> None:
     while True:
         try:
             record(False)
+            if world is not None and not req.waiting():  # still idle: the next steps' beacons, made now
+                world.prepare()
         except Exception:  # noqa: BLE001 -- raised in the mission's process at its next answer read
             answer("error", traceback.format_exc().strip())
         try:
