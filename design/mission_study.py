@@ -476,18 +476,18 @@ def _md_gaps(rep: dict) -> list[str]:
             "- The simulated world's tail is worse than the flights': simulated copies of the flight rows are "
             "ambiguous far more often (table below) although their median PR and residual spread match. The mission "
             "figures above are pessimistic in that sense.",
-            "- Speed: see `wi2sar bench mission`. On a 2-core VM whose speed varies by up to 2x within an hour, the "
-            "15-min large area ran 98, 102, 71, 65, 79, 113, 95 and 85x real time with startup in eight runs of this "
-            "build, alternating with the previous session's last build, which ran 64, 74, 74, 53, 75, 84, 77 and 68x "
-            "(this build ahead in seven of the eight pairs; the machine was slower than in the session before, when "
-            "that build ran 81-104x); the target is 100x. Startup went from 1.8-2.9 s to 0.9-1.5 s: the world's "
-            "process no longer imports JAX, a kept program is lowered without importing scipy.linalg, the estimator's "
-            "table is converted on the host and kept in the user cache (29 programs compiled or loaded at startup, "
-            "now 8), and the mission pins itself from the start so the world builds on the other CPU. The vehicle now "
-            "flies ahead through the ticks that decide nothing, so the world computes their steps back to back: the "
-            "loop's wait for the world's steps fell from 1.13 to 0.39 s (one run each). The MAVLink link and the "
-            "estimator with its fusion each take about 30 % of the loop, parsing and aggregation about 17 %: no one "
-            "part holds the time.", ""]
+            "- Speed: see `wi2sar bench mission`. On a 2-core VM whose speed varies by up to 2x within minutes, the "
+            "15-min large area ran 93, 83, 89, 88, 94, 71, 76 and 115x real time with startup in eight runs of this "
+            "build (median 88x), alternating with the previous build, which ran 76, 86, 85, 87, 93, 88, 77 and 86x "
+            "(median 86x; both trees byte-compiled, a slow period: that build ran up to 130x earlier the same day); "
+            "the target is 100x. This build compiles the estimator with the small-kernel options (a batch with "
+            "readings below the floor ran 6x faster in isolation), and the world's process writes the per-NIC files "
+            "and makes the next beacons while the mission decides; the ring of target frames and the MAVLink link "
+            "read and write a tick's bytes at once. The same decisions bit for bit. Where the time goes in a run "
+            "(the 115x one): the MAVLink vehicle and link 2.3 s, the estimator and fusion 1.9 s, parsing and "
+            "aggregation 1.3 s, the wait for the world's steps 0.8 s, startup 1.2 s: the world's process, which "
+            "computes the four ticks between decisions back to back, is the one the mission waits for then, and "
+            "the mission's process while it decides.", ""]
     return out
 
 
