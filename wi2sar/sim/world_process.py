@@ -23,6 +23,7 @@ from __future__ import annotations
 import atexit
 import os
 import pickle
+import select
 import subprocess
 import sys
 from pathlib import Path
@@ -230,8 +231,6 @@ class _Requests:
 
     def waiting(self) -> bool:
         """Is a request here or on its way (bytes of one in the pipe)? Never blocks."""
-        import select
-
         if self.buf:
             return True
         readable, _, _ = select.select([self.fd], [], [], 0.0)
