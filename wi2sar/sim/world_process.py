@@ -8,14 +8,16 @@ the steps back to back while the mission's turns their frames into snapshots (bo
 would wait for the GIL; a process runs on the second CPU). The world is the same
 :class:`wi2sar.sim.world.RadioWorld`, stepped with the same poses in the same order: the captures are the same
 bytes, and so is everything decided from them (tests/test_mission_parts.py). The child also writes the per-NIC
-capture files (``OUT/nic``) as it computes each step, off the mission's loop. It does not import JAX (about 0.5 s
-of each mission's startup) unless it tabulates a beam that is not in the user cache yet.
+capture files (``OUT/nic``), off the mission's loop: each step's captures once it is answered and no step waits
+(while the mission decides), when it also makes the next steps' beacons. It does not import JAX (about 0.5 s of
+each mission's startup) unless it tabulates a beam that is not in the user cache yet.
 
 The child is ``python -m wi2sar.sim.world_process R W`` with two pipe descriptors (not ``multiprocessing``, whose
-spawn re-imports the caller's main script); requests and answers are pickles. A mission's child is kept idle for
-the process's next mission (a study or a test suite flies many: the child's start, ~1 s, is paid once), which
-builds its own world in it with the caller's ``WI2SAR_*`` settings of that moment. A world error in the child is raised
-in the mission's process with the child's traceback; a child that dies is an error there too.
+spawn re-imports the caller's main script); requests are pickles each led by its length (:class:`_Requests`),
+answers are pickles. A mission's child is kept idle for the process's next mission (a study or a test suite flies
+many: the child's start, ~1 s, is paid once), which builds its own world in it with the caller's ``WI2SAR_*``
+settings of that moment. A world error in the child is raised in the mission's process with the child's traceback; a
+child that dies is an error there too.
 """
 
 from __future__ import annotations
@@ -136,10 +138,10 @@ class WorldProcess:
         return self._fetch()[1]
 
     def nic_recorder(self, directory) -> _NicFiles:
-        """The per-NIC capture files (:class:`wi2sar.runtime.records.NicRecorder` of this world, in ``directory``)
-        kept by the child: it records each step's captures, with the step's start, after answering it (the same
-        files as a recorder in this process writes, off this process's loop). Not waited for: the child answers
-        only an error (raised at the next answer read)."""
+        """The per-NIC capture files (:class:`wi2sar.runtime.records.NicRecorder` of this world, in
+        ``directory``) kept by the child: it records each step's captures, with the step's start, once it has
+        answered it and no step waits (the same files as a recorder in this process writes, off this process's
+        loop). Not waited for: the child answers only an error (raised at the next answer read)."""
         self._send(("nic", str(directory)))
         return _NicFiles(self)
 
@@ -162,7 +164,7 @@ class _NicFiles:
         self._world = world
 
     def write(self, captures, t0_s: float | None = None) -> None:
-        """Nothing to do here: the child recorded the step's captures when it computed them."""
+        """Nothing to do here: the child records each step's captures itself (:meth:`WorldProcess.nic_recorder`)."""
 
     def close(self, stations=()) -> None:
         """Write what is buffered and close the files (with the world's truth, ``truth.jsonl``, when ``stations``
@@ -271,26 +273,29 @@ def _serve(r_fd: int, w_fd: int) -> None:
     world = nic = None
     unwritten: deque = deque()  # (captures, step start) answered and not yet recorded, in order
 
-    def record(all_of_them: bool) -> None:
-        """The steps' captures into the NIC files, in order: while no request waits (the mission's process is
-        deciding, and the next step needs its decision), or all of them (before anything else reads the files).
-        Idle after that, the world makes the next steps' beacons (:meth:`wi2sar.sim.world.RadioWorld.prepare`)."""
-        while unwritten and (all_of_them or not req.waiting()):
-            caps, t0_s = unwritten.popleft()
-            if nic is not None:
-                nic.write(caps, t0_s)
+    def record_all() -> None:
+        """Every answered step's captures into the NIC files, in order (before anything else reads them)."""
+        while unwritten:
+            nic.write(*unwritten.popleft())
+
+    def while_idle() -> None:
+        """While no request waits (the mission's process is deciding, and the next step needs its decision): the
+        answered steps' captures into the NIC files, in order, then the next steps' beacons
+        (:meth:`wi2sar.sim.world.RadioWorld.prepare`)."""
+        while unwritten and not req.waiting():
+            nic.write(*unwritten.popleft())
+        if world is not None and not unwritten and not req.waiting():
+            world.prepare()
 
     while True:
         try:
-            record(False)
-            if world is not None and not req.waiting():  # still idle: the next steps' beacons, made now
-                world.prepare()
+            while_idle()
         except Exception:  # noqa: BLE001 -- raised in the mission's process at its next answer read
             answer("error", traceback.format_exc().strip())
         try:
             msg = req.next()
         except EOFError:
-            record(True)
+            record_all()
             return
         try:
             if msg[0] == "step":
@@ -302,7 +307,7 @@ def _serve(r_fd: int, w_fd: int) -> None:
                 if nic is not None:  # recorded after the answer, when no step waits: the mission goes on meanwhile
                     unwritten.append((caps, msg[1]))
                 continue
-            record(True)
+            record_all()
             if msg[0] == "build":
                 from wi2sar.sim.world import RadioWorld
 
