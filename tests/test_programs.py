@@ -55,6 +55,51 @@ print(json.dumps(np.asarray(x, float).tolist()))
 """
 
 
+# a batch with censored antennas, estimated and fused (two steps) in a process of its own, with JAX's async dispatch
+# or inline (wi2sar.doa.finder.low_latency_dispatch, as ``wi2sar mission`` runs): a digest of every output's bytes
+_DISPATCH_CHILD = r"""
+import hashlib, json, sys, numpy as np
+from wi2sar.doa.finder import flight_client, low_latency_dispatch
+if sys.argv[1] == "inline":
+    assert low_latency_dispatch()
+flight_client()
+from wi2sar import resources
+from wi2sar.array import load_layout
+from wi2sar.doa.estimator import Packet
+from wi2sar.doa.finder import DirectionFinder
+from wi2sar.template.format import load_template
+df = DirectionFinder(load_template(resources.template_path("wifi-5g-15cm-measured")),
+                     load_layout(resources.layout_path("paper-2024")))
+rng = np.random.default_rng(7)
+rss = rng.uniform(-90.0, -50.0, (8, df.layout.n))
+rss[rng.random(rss.shape) < 0.3] = np.nan
+rot = np.broadcast_to(np.eye(3), (8, 3, 3))
+pos = np.c_[rng.uniform(-40, 40, 8), rng.uniform(-40, 40, 8), np.full(8, -30.0)]
+e, pk = df.estimate_batch(rss, rot, -95.0)
+tr = df.track(0.0)
+ll, nh = np.asarray(pk.ll), np.asarray(pk.n_heard)
+a = tr.add_packets(Packet(ll[:2], nh[:2]), rot[:2], pos[:2], 1.0)
+b = tr.add_packets(Packet(ll[2:], nh[2:]), rot[2:], pos[2:], 2.0)
+h = hashlib.sha256()
+for x in (*e, ll, nh, a.u_world, a.mean_ne, a.cov_ne, b.u_world, b.mean_ne, b.cov_ne, [b.quality, tr.radius_m(0.9)]):
+    h.update(np.ascontiguousarray(np.asarray(x)).tobytes())
+print(json.dumps({"digest": h.hexdigest(), "inline": sys.argv[1] == "inline"}))
+"""
+
+
+def test_inline_dispatch_answers_as_async_dispatch_bit_for_bit(tmp_path):
+    """The mission's process runs XLA's programs inline (``wi2sar mission``); design and replay keep JAX's async
+    dispatch: the same estimates, fused beliefs and radius, byte for byte."""
+    out = {}
+    for mode in ("async", "inline"):
+        env = dict(os.environ, WI2SAR_CACHE=str(tmp_path), JAX_ENABLE_X64="1")
+        p = subprocess.run([sys.executable, "-c", _DISPATCH_CHILD, mode], capture_output=True, text=True, env=env,
+                           check=True, timeout=300)
+        out[mode] = json.loads(p.stdout.strip().splitlines()[-1])
+    assert out["inline"]["inline"] and not out["async"]["inline"]
+    assert out["inline"]["digest"] == out["async"]["digest"]
+
+
 def _child(cache_dir, script: str = _CHILD):
     env = dict(os.environ, WI2SAR_CACHE=str(cache_dir), JAX_ENABLE_X64="1")
     p = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, check=True)

@@ -60,7 +60,7 @@ def _run(args: argparse.Namespace) -> int:
     from wi2sar.doa.finder import flight_client, low_latency_dispatch
     from wi2sar.errors import UserError
 
-    if args.radio == "live" and not args.dry_run:  # onboard: one small estimate per tick, latency over throughput
+    if not args.replay:  # a flight loop (live, simulated or recorded radios): small batches, each waited for
         low_latency_dispatch()
     flight_client()  # the flight loop's process: JAX's CPU client with one XLA worker (wi2sar bench estimator)
 

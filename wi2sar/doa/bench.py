@@ -3,18 +3,17 @@
 Measured, each reported with its ratio to a baseline run here:
 - one packet, the flight loop's call (:meth:`DirectionFinder.estimate_one`, numpy in and out), each in a fresh child
   process, back to back and paced at 1 ms (the loop waits for packets), in three process settings:
-  "flight", as the simulated mission's loop makes it (JAX's default dispatch, the client started with one XLA worker:
-  :func:`wi2sar.doa.finder.flight_client`, as ``wi2sar mission --vehicle sim`` starts it); "onboard", as the loop
-  that flies makes it (``wi2sar mission --radio live``: inline dispatch, :func:`wi2sar.doa.finder.low_latency_dispatch`,
-  and one XLA worker); and JAX's defaults throughout (async, two workers here);
+  "flight", JAX's default (async) dispatch with the client started with one XLA worker
+  (:func:`wi2sar.doa.finder.flight_client`); "onboard", as every ``wi2sar mission`` loop makes it (live, simulated
+  or recorded radios: inline dispatch, :func:`wi2sar.doa.finder.low_latency_dispatch`, and one XLA worker); and
+  JAX's defaults throughout (async, two workers here);
   each child also times the NumPy reference's one-packet call, so each ratio compares like with like;
 - a batch of packets (:func:`wi2sar.doa.estimator.estimate_batch`), snapshots per second;
 - the same search in NumPy (:mod:`wi2sar.doa.numpy_ref`), one packet and a batch;
 - one fusion step of one target (:meth:`wi2sar.doa.finder.Track.add_packets`, one packet), p50/p99, in the same
   child processes. The targets: the single call's in the "flight" child (the default dispatch, as the issue asks);
-  the fusion step's in the "onboard" child, the process that flies (the "flight" child's is reported beside it, as
-  a second check: the simulated loop dispatches several targets' steps before reading any, so it keeps JAX's
-  async dispatch); the batch throughput in JAX's defaults, as design and replay run it;
+  the fusion step's in the "onboard" child, the process that flies (the "flight" child's, async, is reported
+  beside it as a second check); the batch throughput in JAX's defaults, as design and replay run it;
 - one decision of the mission loop with five targets (two packets each, then each radius90): one target at a time
   against every step dispatched before any is read (:func:`wi2sar.doa.finder.fuse_tracks`), in the same children;
 - the authors' FFT path (their released algorithm), per packet.
@@ -147,8 +146,8 @@ def _decisions(df, rss, rot, n: int, targets: int = 5) -> dict:
 def child(mode: str, quick: bool) -> dict:
     """One-packet latency and batch throughput in this fresh process; mode "flight" (JAX's async CPU dispatch, one
     XLA worker: :func:`wi2sar.doa.finder.flight_client`), "onboard" (inline dispatch,
-    :func:`wi2sar.doa.finder.low_latency_dispatch`, and one XLA worker, in the order ``wi2sar mission --radio live``
-    sets them) or "default" (JAX's defaults), each set before any JAX computation."""
+    :func:`wi2sar.doa.finder.low_latency_dispatch`, and one XLA worker, in the order ``wi2sar mission`` sets them)
+    or "default" (JAX's defaults), each set before any JAX computation."""
     from wi2sar.doa.finder import flight_client, flight_gc, low_latency_dispatch
 
     inline = low_latency_dispatch() if mode == "onboard" else False
@@ -205,11 +204,11 @@ def run(args) -> dict:
     quick = bool(getattr(args, "quick", False))
     log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
     loads = {"start": _load()}
-    log("one-packet latency: child process, as the simulated mission's loop runs it (default dispatch, one XLA worker)")
+    log("one-packet latency: child process, JAX's default dispatch, one XLA worker")
     flight = _run_child("flight", quick)
     log("one-packet latency: child process, JAX's defaults")
     default = _run_child("default", quick)
-    log("one-packet latency: child process, as the onboard loop runs it (inline dispatch, one XLA worker)")
+    log("one-packet latency: child process, as the mission's loop runs it (inline dispatch, one XLA worker)")
     onboard = _run_child("onboard", quick)
     loads["after_children"] = _load()
 
@@ -269,7 +268,7 @@ def run(args) -> dict:
         "numpy_same_search": {"single": np_single, "single_in_flight_child": np_here,
                               "batch_snapshots_per_s": round(np_tput)},
         "fusion_step": onboard["fusion_step"],
-        "fusion_step_simulated_loop": flight["fusion_step"],
+        "fusion_step_async_dispatch": flight["fusion_step"],
         "fusion_step_jax_defaults": default["fusion_step"],
         "decision_five_targets": flight["decision_five_targets"],
         "decision_five_targets_onboard": onboard["decision_five_targets"],
@@ -280,7 +279,7 @@ def run(args) -> dict:
                     and ours["p99_ms"] < np_here["p99_ms"],
                     "batch_beats_numpy": default["batch_snapshots_per_s"] > np_tput,
                     "fusion_p99_ms<=0.5": onboard["fusion_step"]["p99_ms"] <= 0.5,
-                    "fusion_p99_ms<=0.5_simulated_loop": flight["fusion_step"]["p99_ms"] <= 0.5},
+                    "fusion_p99_ms<=0.5_async_dispatch": flight["fusion_step"]["p99_ms"] <= 0.5},
         "ratios": {
             "single_p50_vs_numpy": ratio(np_here["p50_ms"], ours["p50_ms"]),
             "single_p99_vs_numpy": ratio(np_here["p99_ms"], ours["p99_ms"]),
@@ -291,7 +290,7 @@ def run(args) -> dict:
             "single_p50_vs_authors_issue_13.6ms_other_machine": ratio(AUTHORS_ISSUE_MS, ours["p50_ms"]),
             "single_p99_one_worker_vs_jax_defaults": ratio(default["single"]["p99_ms"], ours["p99_ms"]),
             "single_p99_flight_vs_onboard": ratio(ours["p99_ms"], onboard["single"]["p99_ms"]),
-            "fusion_p99_simulated_loop_vs_onboard": ratio(flight["fusion_step"]["p99_ms"],
+            "fusion_p99_async_vs_onboard": ratio(flight["fusion_step"]["p99_ms"],
                                                           onboard["fusion_step"]["p99_ms"]),
         },
     }

@@ -4,8 +4,8 @@ The baseline is the wall clock: the ratio is simulated seconds per wall second o
 JAX compilation -- cached across runs, see ``mission.loop.enable_compile_cache`` -- and the vehicle's 42 s
 pre-arm wait, in vehicle time, are reported separately). On a shared machine the wall ratio depends on the
 load (reported), so the ratio per CPU second of this process (all threads) and the split of the loop thread's
-CPU seconds are reported beside (XLA runs the fusion and estimator programs partly on its own threads, so their
-wall share exceeds their CPU share).
+CPU seconds are reported beside (the mission's process runs XLA's programs in the loop's thread:
+:func:`wi2sar.doa.finder.low_latency_dispatch`).
 Then the forest trial as shipped (seed 0), timed from the call to its result (startup included), and once more as
 a user runs it: ``python -m wi2sar mission --scenario <the shipped forest trial> --json`` in a fresh process,
 timed from its start to its exit (Python and JAX imports, pictures and report files included). The scenario is
@@ -30,9 +30,13 @@ import time
 
 
 def run(args) -> dict:
-    from wi2sar.doa.finder import flight_client
+    from wi2sar.sim.world_process import prestart
 
-    flight_client()  # started as ``wi2sar mission`` starts it: one XLA worker
+    prestart()  # started as ``wi2sar mission`` starts it: the world's process first (it imports while JAX does),
+    from wi2sar.doa.finder import flight_client, low_latency_dispatch
+
+    low_latency_dispatch()  # then JAX's CPU client: its programs run in the calling thread,
+    flight_client()  # with one XLA worker
     from wi2sar import resources
     from wi2sar.mission.loop import run_mission
     from wi2sar.sim.scenario import load_scenario

@@ -98,10 +98,11 @@ class _Worker:
         return c
 
     def fly(self, sc, seed: int, out: str, pictures: bool) -> dict:
-        from wi2sar.doa.finder import flight_client
+        from wi2sar.doa.finder import flight_client, low_latency_dispatch
         from wi2sar.mission.loop import run_mission
 
-        flight_client()  # the first mission starts this worker's JAX client as ``wi2sar mission`` does
+        low_latency_dispatch()  # the first mission starts this worker's JAX client as ``wi2sar mission`` does
+        flight_client()
 
         # each worker flies on a CPU of its own: its radio world in this process too (wi2sar.sim.world_process)
         return run_mission(sc, Path(out) / f"seed-{seed:04d}", seed=seed, progress=False, write_pictures=pictures,

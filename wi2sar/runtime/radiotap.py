@@ -57,6 +57,10 @@ class _Plan(NamedTuple):
 
 _CACHE: dict[bytes, _Plan] = {}
 _CACHE_MAX = 4096
+# the ends of the cached keys (it_len and presence words: 2 + 4 k bytes): a key that equals a frame's bytes up to one
+# of them is that frame's whole presence chain (its last word has no extension bit), so a multi-namespace frame
+# finds its plan without walking its words first
+_KEY_ENDS: list[int] = []
 
 
 def _presence_end(buf: bytes, it_len: int) -> int:
@@ -140,6 +144,8 @@ def _plan(buf: bytes, it_len: int) -> _Plan:
         p, ok = _compile(buf, it_len, pend)
         if ok and len(_CACHE) < _CACHE_MAX:
             _CACHE[bytes(key)] = p
+            if pend not in _KEY_ENDS:
+                _KEY_ENDS.append(pend)
     return p
 
 
@@ -179,7 +185,12 @@ def parse_frame(buf: bytes) -> Frame:
     if it_len < 8 or it_len > n:
         raise MalformedFrame(f"radiotap it_len {it_len} outside [8, {n}]")
     if buf[7] & 0x80:
-        p = _plan(buf, it_len)
+        for e in _KEY_ENDS:
+            p = _CACHE.get(buf[2:e])
+            if p is not None:
+                break
+        else:
+            p = _plan(buf, it_len)
     else:
         p = _CACHE.get(buf[2:8])
         if p is None:

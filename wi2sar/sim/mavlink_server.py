@@ -28,7 +28,7 @@ from dataclasses import dataclass
 os.environ.setdefault("MAVLINK20", "1")
 
 import numpy as np  # noqa: E402
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # noqa: E402
+from pymavlink.dialects.v20 import all as mavlink2  # noqa: E402 -- the link's dialect (mavutil's): imported once
 
 from wi2sar.sim.vehicle import (  # noqa: E402
     MODE_NAMES,

@@ -157,6 +157,9 @@ class SimVehicle:
         self.gust = self._gust_rng.normal(0.0, 1.0, 3) * self.gust_sd
         self.wind = np.asarray(p.wind_ned_ms, float) + self.gust  # true wind now (NED m/s)
         self.wind_est = np.zeros(3)  # the controller's estimate (learnt in the air)
+        self._steps = 0  # physics steps so far: the reported values below are kept for the step they were made in
+        self._reported: dict[str, object] = {}
+        self._reported_step = 0
 
     # ------------------------------------------------------------------ readiness
     @property
@@ -375,6 +378,7 @@ class SimVehicle:
             self.gust = _gauss_markov(self.gust, self.gust_sd, dt_s, p.gust_tau_s, self._gust_rng)
             self.wind = np.asarray(p.wind_ned_ms, float) + self.gust
         self.t_s += dt_s
+        self._steps += 1
         if self.armed:
             self.flight_s += dt_s
 
@@ -624,31 +628,55 @@ class SimVehicle:
     def quaternion(self) -> np.ndarray:
         return _quat_from_rotation(self.R)
 
+    def _kept(self, key: str, make):
+        """``make()``, made once per physics step: the reported position and attitude are functions of the state,
+        which only :meth:`step` changes, and several messages of a tick report them (GLOBAL_POSITION_INT, ATTITUDE,
+        GPS_RAW_INT). Arrays are kept read-only."""
+        if self._reported_step != self._steps:
+            self._reported.clear()
+            self._reported_step = self._steps
+        out = self._reported.get(key)
+        if out is None:
+            out = self._reported[key] = make()
+            if isinstance(out, np.ndarray):
+                out.flags.writeable = False
+        return out
+
     def reported_pos(self) -> np.ndarray:
-        """(3,) NED m the autopilot reports (GPS/EKF): the truth plus the Gauss-Markov GPS error."""
-        return self.pos + self.gps_err if self.gps_sd.any() else self.pos.copy()
+        """(3,) NED m the autopilot reports (GPS/EKF): the truth plus the Gauss-Markov GPS error (read-only)."""
+        return self._kept("pos", lambda: self.pos + self.gps_err if self.gps_sd.any() else self.pos.copy())
 
     def reported_lla(self) -> tuple[float, float, float]:
         """What the autopilot reports (GPS/EKF): the truth plus the slowly varying GPS error."""
         if not self.gps_sd.any():
             return self.lla()
-        lat, lon, alt = self.frame.from_ned(*self.reported_pos())
-        return float(lat), float(lon), float(alt)
+
+        def make() -> tuple[float, float, float]:
+            lat, lon, alt = self.frame.from_ned(*self.reported_pos())
+            return float(lat), float(lon), float(alt)
+
+        return self._kept("lla", make)
 
     def reported_rotation(self) -> np.ndarray:
-        """(3, 3) body -> NED rotation the autopilot reports: the true Euler angles plus the attitude error."""
+        """(3, 3) body -> NED rotation the autopilot reports: the true Euler angles plus the attitude error
+        (read-only)."""
         if not self.att_sd.any():
             return self.R
-        r, p, y = self.euler()
-        return rotation_from_euler(r + float(self.att_err[0]), p + float(self.att_err[1]), y + float(self.att_err[2]))
+
+        def make() -> np.ndarray:
+            r, p, y = self.euler()
+            return rotation_from_euler(r + float(self.att_err[0]), p + float(self.att_err[1]),
+                                       y + float(self.att_err[2]))
+
+        return self._kept("rotation", make)
 
     def reported_euler(self) -> tuple[float, float, float]:
         """(roll, pitch, yaw rad) the autopilot reports (ATTITUDE; the same error as reported_quaternion)."""
-        return _euler(self.reported_rotation())
+        return self._kept("euler", lambda: _euler(self.reported_rotation()))
 
     def reported_quaternion(self) -> np.ndarray:
-        """(4,) w, x, y, z the autopilot reports (ATTITUDE_QUATERNION)."""
-        return _quat_from_rotation(self.reported_rotation())
+        """(4,) w, x, y, z the autopilot reports (ATTITUDE_QUATERNION; read-only)."""
+        return self._kept("quaternion", lambda: _quat_from_rotation(self.reported_rotation()))
 
     def lla(self) -> tuple[float, float, float]:
         lat, lon, alt = self.frame.from_ned(self.pos[0], self.pos[1], self.pos[2])

@@ -185,6 +185,11 @@ def _spawn():
     pkg_root = str(Path(__file__).resolve().parents[2])
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([pkg_root, os.environ.get("PYTHONPATH", "")]).rstrip(
         os.pathsep))
+    # the child computes on one CPU (pinned by the mission): NumPy's and SciPy's OpenBLAS start one thread, not one per
+    # CPU. A second thread pinned beside the first spins while it waits: with SciPy imported before the pin
+    # (_preload), the world's build took 0.83-0.95 s wall and 1.1-1.3 s of CPU, and the mission's startup 1.24-1.54 s
+    # against 0.79-0.99 s with one thread (3 alternating runs each; the same frames)
+    env.setdefault("OPENBLAS_NUM_THREADS", "1")
     try:
         proc = subprocess.Popen([sys.executable, "-m", "wi2sar.sim.world_process", str(r_req), str(w_ans)],
                                 pass_fds=(r_req, w_ans), env=env, stdin=subprocess.DEVNULL)
@@ -270,6 +275,7 @@ def _serve(r_fd: int, w_fd: int) -> None:
         pickle.dump((kind, value), ans, protocol=pickle.HIGHEST_PROTOCOL)
         ans.flush()
 
+    _preload()
     world = nic = None
     unwritten: deque = deque()  # (captures, step start) answered and not yet recorded, in order
 
@@ -346,6 +352,17 @@ def _serve(r_fd: int, w_fd: int) -> None:
                 return
         except Exception:  # noqa: BLE001 -- handed to the mission's process, which raises it
             answer("error", traceback.format_exc().strip())
+
+
+def _preload() -> None:
+    """The child's imports for a build (the world, its channel's SciPy filter, the scenario and layout its request
+    unpickles into, the NIC files): a prestarted child (:func:`prestart`) makes them while the mission's process
+    imports JAX, so the build itself is only the world's arrays (alone: 0.5-0.65 s with them, ~0.3 s without)."""
+    import scipy.ndimage  # noqa: F401 -- wi2sar.sim.channel.ShadowField's gaussian_filter (~0.3 s)
+
+    import wi2sar.array.layout  # noqa: F401
+    import wi2sar.runtime.records  # noqa: F401
+    import wi2sar.sim.world  # noqa: F401
 
 
 def prestart() -> None:
