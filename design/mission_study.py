@@ -477,17 +477,19 @@ def _md_gaps(rep: dict) -> list[str]:
             "ambiguous far more often (table below) although their median PR and residual spread match. The mission "
             "figures above are pessimistic in that sense.",
             "- Speed: see `wi2sar bench mission`. On a 2-core VM whose speed varies by up to 2x within minutes, the "
-            "15-min large area ran 93, 83, 89, 88, 94, 71, 76 and 115x real time with startup in eight runs of this "
-            "build (median 88x), alternating with the previous build, which ran 76, 86, 85, 87, 93, 88, 77 and 86x "
-            "(median 86x; both trees byte-compiled, a slow period: that build ran up to 130x earlier the same day); "
-            "the target is 100x. This build compiles the estimator with the small-kernel options (a batch with "
-            "readings below the floor ran 6x faster in isolation), and the world's process writes the per-NIC files "
-            "and makes the next beacons while the mission decides; the ring of target frames and the MAVLink link "
-            "read and write a tick's bytes at once. The same decisions bit for bit. Where the time goes in a run "
-            "(the 115x one): the MAVLink vehicle and link 2.3 s, the estimator and fusion 1.9 s, parsing and "
-            "aggregation 1.3 s, the wait for the world's steps 0.8 s, startup 1.2 s: the world's process, which "
-            "computes the four ticks between decisions back to back, is the one the mission waits for then, and "
-            "the mission's process while it decides.", ""]
+            "15-min large area ran 114, 106, 161, 183, 194, 157, 111 and 140x real time with startup in eight runs of "
+            "this build (median 149x), alternating with the previous one, which ran 105, 93, 123, 143, 149, 158, 122 "
+            "and 102x (median 123x; a fast spell; both trees byte-compiled); the target is 100x. In a slower period "
+            "earlier the same day, before its last change (the world's process's BLAS threads), eight pairs gave "
+            "medians of 102x against 100x. This build runs XLA's programs in the loop's own thread (no handoff to "
+            "XLA's worker per call), prestarts the world's process in the benchmark as `wi2sar mission` does, which "
+            "imports what its build needs while JAX imports and starts OpenBLAS with one thread (a second one, pinned "
+            "beside it, spun: startup 0.79-0.99 s against 1.24-1.54 s), and the built-in vehicle makes its reported "
+            "pose once per physics step. The same decisions bit for bit. Where the time goes in a run (123x): the "
+            "MAVLink vehicle and link 2.2 s, the estimator and fusion 1.9 s, parsing and aggregation 1.2 s, the wait "
+            "for the world's steps 0.6 s, startup 1.1 s. Between decisions the mission and the world's process are "
+            "now about equally loaded (the mission waits for the world's step 90-410 us a tick, more towards the "
+            "tick that decides); at a decision the world waits for the mission.", ""]
     return out
 
 

@@ -1,12 +1,13 @@
 """The process's CPUs: one CPU for a simulated mission (the lock-step loop, its MAVLink vehicle and XLA's threads on
 the same core), and one CPU while JAX starts its client (:func:`wi2sar.doa.finder.flight_client`).
 
-The simulated mission is one serial loop that hands many small XLA programs (estimator, fusion) to XLA's
-worker threads and waits for each. On this 2-vCPU VM a handoff to a thread on the other, idle vCPU costs more
-than the program itself: ``wi2sar bench mission`` ran 119-124x real time pinned to one CPU against 110-114x
-unpinned, in alternating runs (estimator 0.70 against 1.02 s, fusion 1.46 against 1.89 s of the loop), with the
-same decisions. Only the simulated path pins (a live flight's process tree, hostapd included, is left alone),
-and the previous affinity is restored afterwards. ``WI2SAR_PIN=0`` turns it off; ``WI2SAR_CPU`` names the CPU
+The simulated mission is one serial loop of many small XLA programs (estimator, fusion), each waited for (since
+2026-12-25 run in the loop's own thread: :func:`wi2sar.doa.finder.low_latency_dispatch`). On this 2-vCPU VM a
+handoff to a thread on the other, idle vCPU costs more than the program itself: ``wi2sar bench mission`` ran
+119-124x real time pinned to one CPU against 110-114x unpinned, in alternating runs (estimator 0.70 against
+1.02 s, fusion 1.46 against 1.89 s of the loop, when XLA's worker thread ran them), with the same decisions.
+Only the simulated path pins (a live flight's process tree, hostapd included, is left alone), and the previous
+affinity is restored afterwards. ``WI2SAR_PIN=0`` turns it off; ``WI2SAR_CPU`` names the CPU
 (``wi2sar simulate`` gives each worker its own). The mission's radio world, when it runs in a process of its own
 (:mod:`wi2sar.sim.world_process`), is pinned to another CPU.
 """
