@@ -366,8 +366,9 @@ def _preload() -> None:
 
 
 def prestart() -> None:
-    """Start this process's world child now, idle (Python's start and NumPy's import then run while this process
-    imports JAX); the next :class:`WorldProcess` builds its world in it. For ``wi2sar mission``, before its imports."""
+    """Start this process's world child now, idle (Python's start and the imports a build needs, :func:`_preload`,
+    then run while this process imports JAX); the next :class:`WorldProcess` builds its world in it. For ``wi2sar
+    mission`` and its benchmark, before their imports."""
     if available() and not any(e[3] == os.getpid() and e[0].poll() is None for e in _IDLE):
         _IDLE.append((*_spawn(), os.getpid()))
 
