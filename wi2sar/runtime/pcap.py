@@ -235,11 +235,11 @@ def pcapng_idb(name: str, linktype: int = LINKTYPE_RADIOTAP) -> bytes:
 
 
 def pcapng_epb(iface_id: int, t_s: float, data: bytes) -> bytes:
+    """An EPB in microseconds (pcapng's default resolution), packed whole from a format kept per frame length."""
     ts = max(int(round(t_s * 1e6)), 0)  # pcapng times are unsigned: a frame before the epoch is written at it
-    pad = b"\0" * (-len(data) % 4)
-    blen = 32 + len(data) + len(pad)
-    return (struct.pack("<IIIIIII", 6, blen, iface_id, ts >> 32, ts & 0xFFFFFFFF, len(data), len(data))
-            + data + pad + struct.pack("<I", blen))
+    n = len(data)
+    pack, blen = _EPB_PACK.get(n) or _epb_pack(n)
+    return pack(6, blen, iface_id, ts >> 32, ts & 0xFFFFFFFF, n, n, data, blen)
 
 
 def write_pcapng(fh: BinaryIO, ifaces: list[str], records) -> int:
@@ -259,18 +259,12 @@ _EPB_PACK_MAX = 8192
 
 
 def _epb_pack(n: int) -> tuple:
-    """One ``pack`` for a whole nanosecond EPB of an ``n``-byte frame: header, the bytes, padding, length."""
+    """One ``pack`` for a whole EPB of an ``n``-byte frame: header, the bytes, padding, length."""
     pad = -n & 3
     st = (struct.Struct(f"<7I{n}s{pad}xI").pack, 32 + n + pad)
     if len(_EPB_PACK) < _EPB_PACK_MAX:
         _EPB_PACK[n] = st
     return st
-
-
-def epb_packer(n: int) -> tuple:
-    """(pack, block length) of an EPB of an ``n``-byte frame: ``pack(6, blen, iface_id, ts_high, ts_low, n, n,
-    data, blen)`` is the whole block (:func:`pcapng_epb`'s bytes), its format kept per length."""
-    return _EPB_PACK.get(n) or _epb_pack(n)
 
 
 def pcapng_idb_ns(name: str, linktype: int = LINKTYPE_RADIOTAP, description: str = "",

@@ -54,19 +54,17 @@ class PcapngRing:
         self.write_many(((interface, t_s, data),))
 
     def write_many(self, frames) -> None:
-        """(interface, t_s, bytes) frames in order (the blocks :func:`wi2sar.runtime.pcap.pcapng_epb` makes, each
-        packed whole from a format kept per frame length, and written at once)."""
-        buf, iid, packer = bytearray(), self._iid, pcap.epb_packer
+        """(interface, t_s, bytes) frames in order, their blocks (:func:`wi2sar.runtime.pcap.pcapng_epb`) written at
+        once."""
+        buf, iid, epb = bytearray(), self._iid, pcap.pcapng_epb
         for interface, t_s, data in frames:
-            n = len(data)
-            pack, blen = packer(n)
-            if self.size + blen > self.max_bytes and self.size > 512:
+            blk = epb(iid[interface], t_s, data)
+            if self.size + len(blk) > self.max_bytes and self.size > 512:
                 self.fh.write(buf)
                 buf.clear()
                 self._open()
-            ts = max(int(round(t_s * 1e6)), 0)  # microseconds (this ring's IDBs keep pcapng's default resolution)
-            buf += pack(6, blen, iid[interface], ts >> 32, ts & 0xFFFFFFFF, n, n, data, blen)
-            self.size += blen
+            buf += blk
+            self.size += len(blk)
             self.written += 1
         if buf:
             self.fh.write(buf)
